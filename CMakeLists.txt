@@ -1,0 +1,38 @@
+cmake_minimum_required(VERSION 3.25)
+project(trainmouse VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 23)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+option(TRAINMOUSE_BUILD_TESTS "Build unit and integration tests" ON)
+option(TRAINMOUSE_BUILD_BENCHMARKS "Build benchmarks (tests/bench)" ON)
+
+# No -march=native and no -ffast-math: outputs must be bit-identical across machines of one kind.
+add_compile_options(-Wall -Wextra -Wpedantic -Wshadow)
+
+find_package(PkgConfig REQUIRED)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d)
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(yaml-cpp REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(Threads REQUIRED)
+
+# Third-party headers are system includes so that warnings stay about our own code.
+add_library(trainmouse_opencv INTERFACE)
+target_include_directories(trainmouse_opencv SYSTEM INTERFACE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(trainmouse_opencv INTERFACE ${OpenCV_LIBS})
+
+add_subdirectory(src)
+add_subdirectory(drivers)
+
+if(TRAINMOUSE_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,2 @@
+# Drivers depend on src/core only; src/ never includes a driver.
+add_subdirectory(camera)

@@ -1,0 +1,3 @@
+# One library per folder: the CMake dependency graph is the architecture (DESIGN.md).
+add_subdirectory(core)
+add_subdirectory(app)

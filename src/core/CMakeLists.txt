@@ -1,0 +1,12 @@
+add_library(trainmouse_core
+  config.cpp
+  geometry.cpp
+  logging.cpp
+  sequence.cpp
+  text.cpp
+  yaml_reader.cpp
+)
+target_include_directories(trainmouse_core PUBLIC ${PROJECT_SOURCE_DIR}/src)
+target_link_libraries(trainmouse_core
+  PUBLIC trainmouse_opencv Eigen3::Eigen yaml-cpp spdlog::spdlog
+)

@@ -1,0 +1,132 @@
+#pragma once
+// The daemon's configuration (config/trainmouse.yaml), as typed structs with their defaults in
+// one place. loadConfig() validates everything: unknown keys, types and ranges, each error
+// naming file, line and key path.
+#include <cstdint>
+#include <filesystem>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "core/error.hpp"
+#include "core/geometry.hpp"
+
+namespace trainmouse {
+
+struct CameraConfig {
+  bool enabled = true;
+  std::string driver = "sim";  // v4l2 | aravis | replay | sim
+  std::string device;          // /dev/videoN, Aravis device id, or sequence directory
+  double rate_hz = 60.0;
+  double exposure_us = 200.0;
+  double gain_db = 0.0;
+  CameraModel model;           // size, bit depth, K, distortion, mount
+};
+
+// The area of the rail plane that the correlator rectifies to a top view (vehicle frame).
+struct RectifiedRegion {
+  double ahead_min_m = 4.0;
+  double ahead_max_m = 14.0;
+  double lateral_half_width_m = 1.5;
+  double ground_sampling_m = 0.005;  // metres per rectified pixel
+};
+
+struct MouseParams {
+  std::string refinement = "lucas_kanade";  // lucas_kanade | gradient_average (the paper's)
+  double gradient_threshold = 8.0;          // eps_G, in DN per pixel of the rectified view
+  double template_length_m = 2.0;           // along track
+  double template_width_m = 2.4;            // across track
+  double search_band_px = 6.0;              // around the predicted shift
+  double ambiguity_ratio = 0.85;            // best / second-best SSD above this: ambiguous
+  int lk_iterations = 5;
+  double max_speed_mps = 44.5;              // 160 km/h
+};
+
+struct SfmParams {
+  bool enabled = true;
+  int max_features = 1000;
+  int grid_cols = 8;
+  int grid_rows = 8;
+  int knn = 5;
+  double epipole_tolerance_px = 0.5;
+};
+
+struct TagParams {
+  bool enabled = true;
+  std::string family = "tag36h11";
+  double decimate = 2.0;
+  double sigma = 0.0;
+  bool refine_edges = true;
+  int threads = 1;
+  std::string map_file;  // tag map CSV (FORMATS.md tagmap.csv); empty: none
+};
+
+struct FusionParams {
+  double jerk_psd = 0.5;             // process noise, (m/s^3)^2 / Hz
+  double gate_probability = 0.999;   // Mahalanobis gate
+  int tag_lag_frames = 6;            // fixed lag at which tag fixes enter the filter
+  double confidence = 0.9999;        // for the over/under-reading bounds of s
+};
+
+struct CanConfig {
+  bool enabled = false;
+  std::string interface = "can0";
+  std::string dbc_file = "config/trainmouse.dbc";
+  int tx_queue_limit = 64;
+};
+
+struct GpioConfig {
+  bool enabled = false;
+  std::string chip = "gpiochip0";
+  int trigger_line = -1;  // camera trigger output, -1: unused
+  int valid_line = -1;    // estimate-valid output, -1: unused
+};
+
+struct LoggingConfig {
+  std::string level = "info";                    // trace | debug | info | warn | error | off
+  std::map<std::string, std::string> categories;  // per src/ folder, e.g. mouse: debug
+};
+
+struct RealtimeConfig {
+  int loop_priority = 0;  // SCHED_FIFO priority, 0: normal scheduling
+  int loop_cpu = -1;      // CPU affinity, -1: any
+  bool lock_memory = false;
+};
+
+// Sensor and scene settings of the simulator (drivers/camera/sim).
+struct SimulatorParams {
+  double texture_m_per_px = 0.002;  // ground texture scale (1-3 mm per texture pixel)
+  double full_well_e = 12000.0;     // electrons at the sensor's full scale
+  double read_noise_e = 8.0;        // electrons rms
+  double exposure_scale = 0.55;     // mean reflectance of the scene maps to this fraction of full scale
+  double vignetting = 0.15;         // relative fall-off at the image corner
+  int supersampling = 4;            // per axis, >= 4: area-correct anti-aliasing
+  double bounce_amplitude_m = 0.003;
+  double bounce_frequency_hz = 1.4;
+  double pitch_amplitude_rad = 0.0035;  // 0.2 degrees
+  double pitch_frequency_hz = 1.7;
+  int threads = 0;                  // render threads, 0: all cores (output does not depend on it)
+};
+
+struct Config {
+  std::string source_file;  // the file it was read from, for messages
+  double track_gauge_m = 1.435;
+  CameraConfig track;
+  CameraConfig tags;
+  RectifiedRegion rectified;
+  MouseParams mouse;
+  SfmParams sfm;
+  TagParams tag_detector;
+  FusionParams fusion;
+  CanConfig can;
+  GpioConfig gpio;
+  LoggingConfig logging;
+  RealtimeConfig realtime;
+  SimulatorParams simulator;
+};
+
+Expected<Config> loadConfig(const std::filesystem::path& file);
+// For tests and tools: the same validation on YAML text; `name` stands for the file in messages.
+Expected<Config> parseConfig(const std::string& yaml_text, const std::string& name);
+
+}  // namespace trainmouse

@@ -1,0 +1,6 @@
+include(GoogleTest)
+add_subdirectory(unit)
+add_subdirectory(integration)
+if(TRAINMOUSE_BUILD_BENCHMARKS)
+  add_subdirectory(bench)
+endif()
