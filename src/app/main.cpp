@@ -1,1 +1,159 @@
-int main() { return 0; }
+// trainmouse: the daemon and its tools, one executable with subcommands. This is the only place
+// that wires concrete drivers (here: the simulator) to the product's code.
+#include <fmt/format.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <filesystem>
+#include <optional>
+#include <string>
+
+#include "camera/sim/simulator.hpp"
+#include "core/config.hpp"
+#include "core/logging.hpp"
+#include "core/sequence.hpp"
+
+namespace {
+
+using namespace trainmouse;
+
+constexpr int kExitOk = 0;
+constexpr int kExitFailed = 1;    // the job ran and found a problem (e.g. an invalid sequence)
+constexpr int kExitBadInput = 2;  // bad command line, config or input
+
+struct GlobalOptions {
+  std::string config_file = "config/trainmouse.yaml";
+  std::string log_level;
+};
+
+std::optional<Config> loadConfigAndLogging(const GlobalOptions& g) {
+  auto cfg = loadConfig(g.config_file);
+  if (!cfg) {
+    std::fprintf(stderr, "trainmouse: %s\n", cfg.error().message.c_str());
+    return std::nullopt;
+  }
+  if (auto r = configureLogging(cfg->logging, g.log_level); !r) {
+    std::fprintf(stderr, "trainmouse: %s\n", r.error().message.c_str());
+    return std::nullopt;
+  }
+  return std::move(*cfg);
+}
+
+struct SimulateOptions {
+  std::string scenario;
+  std::string out;
+  std::uint64_t seed = 1;
+  std::string texture;
+  std::optional<double> duration;
+  std::optional<std::int64_t> frames;
+  std::optional<double> speed;
+  std::optional<double> drop_probability;
+  bool list = false;
+  bool no_suspension = false;
+  bool quiet = false;
+};
+
+int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
+  if (o.list) {
+    for (const auto& name : sim::scenarioNames()) {
+      auto s = sim::builtinScenario(name);
+      std::printf("%-18s %s\n", name.c_str(), s->description.c_str());
+    }
+    return kExitOk;
+  }
+  if (o.scenario.empty() || o.out.empty()) {
+    std::fprintf(stderr, "trainmouse simulate: --scenario and --out are required (or --list)\n");
+    return kExitBadInput;
+  }
+  auto cfg = loadConfigAndLogging(g);
+  if (!cfg) return kExitBadInput;
+  auto log = logger("sim");
+  auto scenario = sim::builtinScenario(o.scenario);
+  if (!scenario) {
+    std::fprintf(stderr, "trainmouse simulate: --scenario: %s\n", scenario.error().message.c_str());
+    return kExitBadInput;
+  }
+  sim::ScenarioOverrides ov{o.duration, o.frames, o.speed, o.drop_probability};
+  if (auto r = sim::applyOverrides(*scenario, ov, cfg->track.rate_hz); !r) {
+    std::fprintf(stderr, "trainmouse simulate: %s\n", r.error().message.c_str());
+    return kExitBadInput;
+  }
+  sim::TrackSimulationOptions opt;
+  opt.seed = o.seed;
+  opt.texture = o.texture;
+  opt.suspension = !o.no_suspension;
+  log->info("rendering scenario {} ({:.3f} s) into {} with seed {}", scenario->name,
+            scenario->duration_s, o.out, o.seed);
+  auto progress = [&](std::int64_t done, std::int64_t total) {
+    if (!o.quiet && (done % 60 == 0 || done == total)) log->info("frame {}/{}", done, total);
+  };
+  auto summary = sim::simulate(*cfg, *scenario, opt, o.out, progress);
+  if (!summary) {
+    std::fprintf(stderr, "trainmouse simulate: %s\n", summary.error().message.c_str());
+    return kExitFailed;
+  }
+  std::printf(
+      "scenario: %s\nframes written: %lld\nframes dropped: %lld\ndistance: %.3f m\n"
+      "render time: %.2f s (%.2f frames/s)\n",
+      scenario->name.c_str(), static_cast<long long>(summary->frames_written),
+      static_cast<long long>(summary->frames_dropped), summary->distance_m, summary->render_seconds,
+      summary->render_seconds > 0 ? summary->frames_written / summary->render_seconds : 0.0);
+  return kExitOk;
+}
+
+int runValidate(const GlobalOptions& g, const std::string& dir) {
+  if (auto r = configureLogging(LoggingConfig{}, g.log_level); !r) {
+    std::fprintf(stderr, "trainmouse: %s\n", r.error().message.c_str());
+    return kExitBadInput;
+  }
+  auto summary = validateSequence(dir);
+  if (!summary) {
+    std::fprintf(stderr, "trainmouse validate: %s\n", summary.error().message.c_str());
+    return kExitFailed;
+  }
+  std::printf("%s: valid\n%s", dir.c_str(), formatSummary(*summary).c_str());
+  return kExitOk;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "trainmouse: train position and speed from cameras, without trackside infrastructure"};
+  app.require_subcommand(1);
+  GlobalOptions g;
+  app.add_option("-c,--config", g.config_file, "configuration file (YAML)")->capture_default_str();
+  app.add_option("--log-level", g.log_level,
+                 "log levels: LEVEL or CATEGORY=LEVEL, comma separated (e.g. info,sim=debug)");
+
+  SimulateOptions so;
+  auto* simulate =
+      app.add_subcommand("simulate", "render a track-camera sequence with exact ground truth");
+  simulate->add_option("--scenario", so.scenario, "scenario name (see --list)");
+  simulate->add_option("--out", so.out, "output sequence directory (must not exist or be empty)");
+  simulate->add_option("--seed", so.seed, "seed of every random choice (texture, noise, drops)")
+      ->capture_default_str();
+  simulate->add_option("--texture", so.texture,
+                       "ground texture photo (grey, top-down); default: procedural ballast");
+  simulate->add_option("--duration", so.duration, "override the duration, seconds");
+  simulate->add_option("--frames", so.frames, "override the duration by a number of frames");
+  simulate->add_option("--speed", so.speed, "constant speed in km/h instead of the profile");
+  simulate->add_option("--drop-probability", so.drop_probability, "dropped-frame probability");
+  simulate->add_flag("--no-suspension", so.no_suspension, "no body bounce or pitch");
+  simulate->add_flag("--list", so.list, "list the scenarios");
+  simulate->add_flag("-q,--quiet", so.quiet, "no progress messages");
+
+  std::string validate_dir;
+  auto* validate =
+      app.add_subcommand("validate", "check a sequence directory and print its summary");
+  validate->add_option("SEQ", validate_dir, "sequence directory")->required();
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? kExitOk : kExitBadInput;
+  }
+  if (*simulate) return runSimulate(g, so);
+  if (*validate) return runValidate(g, validate_dir);
+  return kExitBadInput;
+}

@@ -42,7 +42,9 @@ Eigen::Matrix3d cameraToVehicle(const Mount& m) {
          cameraAxesToVehicle();
 }
 
-Eigen::Vector3d cameraCentreInVehicle(const Mount& m) { return {m.x_m, m.y_m, m.height_m}; }
+Eigen::Vector3d cameraCentreInVehicle(const Mount& m) {
+  return {m.x_m, m.y_m, m.height_m};
+}
 
 Eigen::Vector2d distortNormalised(const CameraModel& cam, const Eigen::Vector2d& xn) {
   const auto& d = cam.distortion;
@@ -76,8 +78,10 @@ Eigen::Vector2d pixelToNormalised(const CameraModel& cam, const Eigen::Vector2d&
     if (r.squaredNorm() < 1e-26) break;
     constexpr double h = 1e-7;
     Eigen::Matrix2d J;
-    J.col(0) = (distortNormalised(cam, xn + Eigen::Vector2d(h, 0)) - distortNormalised(cam, xn)) / h;
-    J.col(1) = (distortNormalised(cam, xn + Eigen::Vector2d(0, h)) - distortNormalised(cam, xn)) / h;
+    J.col(0) =
+        (distortNormalised(cam, xn + Eigen::Vector2d(h, 0)) - distortNormalised(cam, xn)) / h;
+    J.col(1) =
+        (distortNormalised(cam, xn + Eigen::Vector2d(0, h)) - distortNormalised(cam, xn)) / h;
     xn -= J.inverse() * r;
   }
   return xn;

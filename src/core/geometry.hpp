@@ -9,12 +9,12 @@
 namespace trainmouse {
 
 struct Mount {
-  double x_m = 0.0;        // forward of the vehicle origin
-  double y_m = 0.0;        // left
-  double height_m = 2.6;   // camera centre above the rail plane (L in the paper)
-  double pitch_rad = 0.35; // optical axis below horizontal, positive down
-  double roll_rad = 0.0;   // about the forward axis, positive when the camera's right side goes down
-  double yaw_rad = 0.0;    // positive to the left
+  double x_m = 0.0;         // forward of the vehicle origin
+  double y_m = 0.0;         // left
+  double height_m = 2.6;    // camera centre above the rail plane (L in the paper)
+  double pitch_rad = 0.35;  // optical axis below horizontal, positive down
+  double roll_rad = 0.0;  // about the forward axis, positive when the camera's right side goes down
+  double yaw_rad = 0.0;   // positive to the left
 };
 
 // Intrinsics, distortion (OpenCV order k1 k2 p1 p2 k3), image size, sensor bit depth and mount.

@@ -9,7 +9,7 @@
 
 namespace trainmouse {
 
-std::optional<double> parseDouble(std::string_view s);    // whole string, finite or inf/nan text
+std::optional<double> parseDouble(std::string_view s);       // whole string, finite or inf/nan text
 std::optional<std::int64_t> parseInt64(std::string_view s);  // whole string, base 10
 // Shortest text that reads back to the same double (std::to_chars), "nan" for NaN.
 std::string formatNumber(double v);

@@ -1,7 +1,8 @@
 #include "core/yaml_reader.hpp"
 
-#include <cmath>
 #include <fmt/format.h>
+
+#include <cmath>
 #include <fstream>
 #include <sstream>
 
@@ -59,7 +60,9 @@ YamlMap YamlMap::fromNode(const YAML::Node& node, std::string file, std::string 
   return YamlMap(node, std::move(f), std::move(path));
 }
 
-int YamlMap::line() const { return node_.Mark().is_null() ? 0 : node_.Mark().line + 1; }
+int YamlMap::line() const {
+  return node_.Mark().is_null() ? 0 : node_.Mark().line + 1;
+}
 
 std::string YamlMap::childPath(std::string_view key) const {
   return path_.empty() ? std::string(key) : path_ + "." + std::string(key);

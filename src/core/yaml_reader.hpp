@@ -37,10 +37,16 @@ struct Range {
 
   static Range any() { return {}; }
   static Range positive() { return {0.0, std::numeric_limits<double>::infinity(), true, false}; }
-  static Range nonNegative() { return {0.0, std::numeric_limits<double>::infinity(), false, false}; }
+  static Range nonNegative() {
+    return {0.0, std::numeric_limits<double>::infinity(), false, false};
+  }
   static Range closed(double lo, double hi) { return {lo, hi, false, false}; }
-  static Range atLeast(double lo) { return {lo, std::numeric_limits<double>::infinity(), false, false}; }
-  static Range above(double lo) { return {lo, std::numeric_limits<double>::infinity(), true, false}; }
+  static Range atLeast(double lo) {
+    return {lo, std::numeric_limits<double>::infinity(), false, false};
+  }
+  static Range above(double lo) {
+    return {lo, std::numeric_limits<double>::infinity(), true, false};
+  }
 
   bool contains(double v) const;
   std::string describe() const;  // "must be > 0", "must be in [0, 1]"

@@ -1,1 +1,205 @@
-// placeholder, being written
+#include "camera/sim/scenario.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <cmath>
+
+namespace trainmouse::sim {
+
+namespace {
+constexpr double kmh(double v) {
+  return v / 3.6;
+}
+
+Scenario cruise(std::string name, std::string description, double speed_kmh, double duration) {
+  Scenario s;
+  s.name = std::move(name);
+  s.description = std::move(description);
+  s.initial_speed_mps = kmh(speed_kmh);
+  s.duration_s = duration;
+  return s;
+}
+}  // namespace
+
+std::vector<std::string> scenarioNames() {
+  return {"standstill-start", "cruise-80",    "accel-0-160", "brake-140-0",
+          "curve-r800",       "occlusion-80", "tunnel-100"};
+}
+
+Expected<Scenario> builtinScenario(const std::string& name) {
+  if (name == "standstill-start") {
+    Scenario s = cruise(name, "rest 5 s, then 0.5 m/s^2 to 40 km/h and on", 0.0, 60.0);
+    s.phases = {{5.0, 0.0}, {kmh(40.0) / 0.5, 0.5}};
+    return s;
+  }
+  if (name == "cruise-80") {
+    Scenario s = cruise(name, "80 km/h on straight track, two bridge shadows", 80.0, 45.0);
+    s.light_zones = {{310.0, 322.0, 0.35, 0.4}, {720.0, 728.0, 0.45, 0.3}};
+    return s;
+  }
+  if (name == "accel-0-160") {
+    Scenario s = cruise(name, "1.0 m/s^2 from rest to 160 km/h, then 160 km/h", 0.0, 48.0);
+    s.phases = {{1.0, 0.0}, {kmh(160.0) / 1.0, 1.0}};
+    return s;
+  }
+  if (name == "brake-140-0") {
+    Scenario s = cruise(name, "140 km/h, service braking at 1.0 m/s^2 to rest, 5 s at rest", 140.0,
+                        3.0 + kmh(140.0) / 1.0 + 5.0);
+    s.phases = {{3.0, 0.0}, {kmh(140.0) / 1.0, -1.0}};
+    return s;
+  }
+  if (name == "curve-r800") {
+    Scenario s =
+        cruise(name, "100 km/h through a left curve R=800 m with 80 m clothoids", 100.0, 36.0);
+    s.curves = {{120.0, 80.0, 560.0, 800.0}};
+    return s;
+  }
+  if (name == "occlusion-80") {
+    Scenario s =
+        cruise(name, "80 km/h, an oncoming and an overtaking train on the left track", 80.0, 45.0);
+    const double v = kmh(80.0);
+    s.passing_trains = {
+        {6.0, v * 6.0 + 160.0, -kmh(100.0), 200.0, 2.6, 0.15, 4.2},
+        {20.0, v * 20.0 - 30.0, kmh(110.0), 300.0, 2.6, 0.15, 4.0},
+    };
+    return s;
+  }
+  if (name == "tunnel-100") {
+    Scenario s =
+        cruise(name, "100 km/h into a 400 m tunnel with slab track, out again", 100.0, 36.0);
+    s.light_zones = {{150.0, 162.0, 0.4, 0.5}, {300.0, 700.0, 0.22, 3.0}};
+    s.low_texture = {{320.0, 680.0, 0.15}};
+    return s;
+  }
+  std::string names;
+  for (const auto& n : scenarioNames()) names += (names.empty() ? "" : ", ") + n;
+  return fail(fmt::format("unknown scenario '{}' (known: {})", name, names));
+}
+
+Expected<void> applyOverrides(Scenario& s, const ScenarioOverrides& o, double rate_hz) {
+  if (o.duration_s) {
+    if (!(*o.duration_s > 0.0) || !std::isfinite(*o.duration_s))
+      return fail(fmt::format("--duration: must be > 0 s, got {}", *o.duration_s));
+    s.duration_s = *o.duration_s;
+  }
+  if (o.frames) {
+    if (*o.frames < 1) return fail(fmt::format("--frames: must be >= 1, got {}", *o.frames));
+    // Frames k = 0..N-1 at k / rate: the last one just inside the duration.
+    s.duration_s = (static_cast<double>(*o.frames) - 0.5) / rate_hz;
+  }
+  if (o.speed_kmh) {
+    if (!std::isfinite(*o.speed_kmh) || std::abs(*o.speed_kmh) > 200.0)
+      return fail(fmt::format("--speed: must be in [-200, 200] km/h, got {}", *o.speed_kmh));
+    s.initial_speed_mps = kmh(*o.speed_kmh);
+    s.phases.clear();
+  }
+  if (o.drop_probability) {
+    if (!(*o.drop_probability >= 0.0 && *o.drop_probability < 1.0))
+      return fail(
+          fmt::format("--drop-probability: must be in [0, 1), got {}", *o.drop_probability));
+    s.drop_probability = *o.drop_probability;
+  }
+  return {};
+}
+
+AlongTrack motionAt(const Scenario& sc, double t) {
+  double s = 0.0, v = sc.initial_speed_mps, t0 = 0.0;
+  auto advance = [&](double dt, double a) {
+    // A train braking (or accelerating backwards) to rest stays at rest.
+    if (a != 0.0 && v != 0.0 && (a < 0.0) == (v > 0.0)) {
+      const double t_stop = -v / a;
+      if (dt > t_stop) {
+        s += v * t_stop + 0.5 * a * t_stop * t_stop;
+        v = 0.0;
+        return 0.0;
+      }
+    }
+    s += v * dt + 0.5 * a * dt * dt;
+    v += a * dt;
+    return a;
+  };
+  for (const auto& ph : sc.phases) {
+    if (t <= t0 + ph.duration_s) {
+      const double a = advance(t - t0, ph.accel_mps2);
+      return {s, v, a};
+    }
+    advance(ph.duration_s, ph.accel_mps2);
+    t0 += ph.duration_s;
+  }
+  advance(t - t0, 0.0);
+  return {s, v, 0.0};
+}
+
+Alignment::Alignment(const std::vector<Curve>& curves, double min_s, double max_s)
+    : curves_(curves), min_s_(min_s) {
+  const auto n = static_cast<std::size_t>(std::ceil((max_s - min_s) / step_)) + 2;
+  table_.resize(n);
+  dkappa_.resize(n);
+  Point p;
+  for (std::size_t i = 0; i < n; ++i) {
+    const double s = min_s_ + step_ * static_cast<double>(i);
+    p.curvature = curvatureAt(s);
+    table_[i] = p;
+    const double k1 = curvatureAt(s + step_);
+    dkappa_[i] = (k1 - p.curvature) / step_;
+    // Third-order expansion over one step (curvature linear within it), the same as at().
+    const double h = step_, k = p.curvature, dk = dkappa_[i];
+    const double c = std::cos(p.heading), sn = std::sin(p.heading);
+    const double along = h - k * k * h * h * h / 6.0;
+    const double across = k * h * h / 2.0 + dk * h * h * h / 6.0;
+    p.e += c * along - sn * across;
+    p.n += sn * along + c * across;
+    p.heading += k * h + 0.5 * dk * h * h;
+  }
+}
+
+double Alignment::curvatureAt(double s) const {
+  for (const auto& c : curves_) {
+    const double k = 1.0 / c.radius_m;
+    const double u = s - c.start_s;
+    if (u < 0.0) continue;
+    if (u < c.clothoid_m) return k * u / c.clothoid_m;
+    if (u < c.clothoid_m + c.arc_m) return k;
+    if (u < 2.0 * c.clothoid_m + c.arc_m)
+      return k * (2.0 * c.clothoid_m + c.arc_m - u) / c.clothoid_m;
+  }
+  return 0.0;
+}
+
+Alignment::Point Alignment::at(double s) const {
+  if (curves_.empty()) return {s, 0.0, 0.0, 0.0};
+  const double x = (s - min_s_) / step_;
+  const auto i = static_cast<std::size_t>(
+      std::clamp(std::floor(x), 0.0, static_cast<double>(table_.size() - 2)));
+  const Point& p = table_[i];
+  const double h = s - (min_s_ + step_ * static_cast<double>(i));
+  const double k = p.curvature, dk = dkappa_[i];
+  const double c = std::cos(p.heading), sn = std::sin(p.heading);
+  const double along = h - k * k * h * h * h / 6.0;
+  const double across = k * h * h / 2.0 + dk * h * h * h / 6.0;
+  return {p.e + c * along - sn * across, p.n + sn * along + c * across,
+          p.heading + k * h + 0.5 * dk * h * h, k + dk * h};
+}
+
+void Alignment::toTrack(double e, double n, double s_guess, double& s, double& d) const {
+  if (curves_.empty()) {
+    s = e;
+    d = n;
+    return;
+  }
+  s = s_guess;
+  for (int it = 0; it < 4; ++it) {
+    const Point p = at(s);
+    const double c = std::cos(p.heading), sn = std::sin(p.heading);
+    const double de = e - p.e, dn = n - p.n;
+    const double along = c * de + sn * dn;
+    d = -sn * de + c * dn;
+    s += along / (1.0 - p.curvature * d);
+    if (std::abs(along) < 1e-9) break;
+  }
+  const Point p = at(s);
+  d = -std::sin(p.heading) * (e - p.e) + std::cos(p.heading) * (n - p.n);
+}
+
+}  // namespace trainmouse::sim

@@ -1,1 +1,258 @@
-// placeholder, being written
+#include "camera/sim/simulator.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+#include "camera/sim/random.hpp"
+
+namespace trainmouse::sim {
+
+namespace {
+constexpr double kTwoPi = 6.283185307179586;
+constexpr std::int64_t kStartNs = 1'000'000'000;  // capture clock at frame 0
+
+double maxChainage(const Scenario& sc) {
+  // Far enough ahead for the whole view at the end, and behind the start for the first frame.
+  double s_max = 0.0;
+  for (double t = 0.0; t <= sc.duration_s + 1.0; t += 0.25)
+    s_max = std::max(s_max, std::abs(motionAt(sc, t).s_m));
+  return s_max + 400.0;
+}
+}  // namespace
+
+TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
+                                 const TrackSimulationOptions& options, cv::Mat texture)
+    : config_(config),
+      scenario_(std::move(scenario)),
+      options_(options),
+      camera_(config.track.model),
+      alignment_(scenario_.curves, -400.0, maxChainage(scenario_)),
+      bed_(std::move(texture), options.seed,
+           TrackBedParams{config.track_gauge_m, config.simulator.texture_m_per_px,
+                          options.vary_tiles, options.sleepers, options.rails, 0.6, 0.26, 2.6,
+                          0.072, scenario_.light_zones, scenario_.low_texture}),
+      renderer_(camera_, config.simulator.supersampling, config.simulator.threads) {
+  const double rate = config_.track.rate_hz;
+  frame_slots_ = static_cast<std::int64_t>(std::floor(scenario_.duration_s * rate)) + 1;
+  const std::uint64_t key = streamKey(options_.seed, Stream::Suspension);
+  bounce_phase_ = kTwoPi * uniform01(mix64(key + 1));
+  pitch_phase_ = kTwoPi * uniform01(mix64(key + 2));
+}
+
+Expected<std::unique_ptr<TrackSimulation>> TrackSimulation::create(
+    const Config& config, Scenario scenario, const TrackSimulationOptions& options) {
+  cv::Mat texture;
+  if (options.texture.empty()) {
+    texture = makeProceduralBallast(options.seed, 1024, config.simulator.texture_m_per_px);
+  } else {
+    auto t = loadTextureImage(options.texture);
+    if (!t) return std::unexpected(t.error());
+    texture = *t;
+  }
+  if (config.simulator.supersampling < 4)
+    return fail("simulator.supersampling: must be >= 4 for area-correct anti-aliasing");
+  return std::unique_ptr<TrackSimulation>(
+      new TrackSimulation(config, std::move(scenario), options, std::move(texture)));
+}
+
+SequenceInfo TrackSimulation::sequenceInfo() const {
+  SequenceInfo info;
+  info.track_gauge_m = config_.track_gauge_m;
+  info.track = camera_;
+  return info;
+}
+
+bool TrackSimulation::dropped(std::int64_t frame) const {
+  if (frame <= 0 || scenario_.drop_probability <= 0.0) return false;
+  return uniform01(hashKey(streamKey(options_.seed, Stream::DroppedFrames),
+                           static_cast<std::uint64_t>(frame))) < scenario_.drop_probability;
+}
+
+std::int64_t TrackSimulation::captureTimeNs(std::int64_t frame) const {
+  const double rate = config_.track.rate_hz;
+  const auto nominal =
+      static_cast<std::int64_t>(std::llround(static_cast<double>(frame) * 1e9 / rate));
+  std::int64_t jitter = 0;
+  if (scenario_.timestamp_jitter_ns > 0.0) {
+    const double g = gaussian(
+        hashKey(streamKey(options_.seed, Stream::Jitter), static_cast<std::uint64_t>(frame)));
+    // Bounded so that capture times stay strictly increasing.
+    jitter =
+        std::llround(std::clamp(g * scenario_.timestamp_jitter_ns, -0.2e9 / rate, 0.2e9 / rate));
+  }
+  return kStartNs + nominal + jitter;
+}
+
+VehicleState TrackSimulation::stateAt(double t) const {
+  VehicleState st;
+  st.t_s = t;
+  st.along = motionAt(scenario_, t);
+  st.track = alignment_.at(st.along.s_m);
+  if (options_.suspension) {
+    const auto& p = config_.simulator;
+    st.bounce_m =
+        p.bounce_amplitude_m * std::sin(kTwoPi * p.bounce_frequency_hz * t + bounce_phase_);
+    st.body_pitch_rad =
+        p.pitch_amplitude_rad * std::sin(kTwoPi * p.pitch_frequency_hz * t + pitch_phase_);
+  }
+  return st;
+}
+
+CameraPose TrackSimulation::cameraPose(double t) const {
+  const VehicleState st = stateAt(t);
+  Mount m = camera_.mount;
+  m.height_m += st.bounce_m;
+  m.pitch_rad += st.body_pitch_rad;
+  const Eigen::Matrix3d R_wv = rotationZ(st.track.heading);
+  CameraPose pose;
+  pose.R_wc = R_wv * cameraToVehicle(m);
+  pose.C_w = Eigen::Vector3d(st.track.e, st.track.n, 0.0) + R_wv * cameraCentreInVehicle(m);
+  return pose;
+}
+
+GroundTruthRow TrackSimulation::groundTruth(std::int64_t frame) const {
+  const std::int64_t t_ns = captureTimeNs(frame);
+  const double t = static_cast<double>(t_ns - kStartNs) * 1e-9;
+  const VehicleState st = stateAt(t);
+  GroundTruthRow row;
+  row.t_ns = t_ns;
+  row.s_m = st.along.s_m;
+  row.v_mps = st.along.v_mps;
+  row.lateral_m = 0.0;
+  row.heading_rad = st.track.heading;
+  row.yaw_rate_rps = alignment_.curvatureAt(st.along.s_m) * st.along.v_mps;
+  row.extra = {
+      st.along.a_mps2,   st.bounce_m,
+      st.body_pitch_rad, st.track.e,
+      st.track.n,        static_cast<double>(bed_.light(st.along.s_m + camera_.mount.x_m + 8.0))};
+  return row;
+}
+
+FrameScene TrackSimulation::scene(std::int64_t frame) const {
+  const double t_mid = static_cast<double>(captureTimeNs(frame) - kStartNs) * 1e-9;
+  const double exposure = config_.track.exposure_us * 1e-6;
+  const int n = renderer_.samplesPerAxis(), nn = n * n;
+  FrameScene sc;
+  sc.poses.resize(static_cast<std::size_t>(nn));
+  sc.planes.resize(static_cast<std::size_t>(nn));
+  for (int k = 0; k < nn; ++k) {
+    const double t = t_mid + ((k + 0.5) / nn - 0.5) * exposure;
+    sc.poses[static_cast<std::size_t>(k)] = cameraPose(t);
+    for (std::size_t i = 0; i < scenario_.passing_trains.size(); ++i) {
+      const PassingTrain& tr = scenario_.passing_trains[i];
+      if (t < tr.appear_time_s) continue;
+      const double front = tr.front_s + tr.speed_mps * (t - tr.appear_time_s);
+      // The body trails its front: behind it in its own direction of travel.
+      const double dir = tr.speed_mps >= 0.0 ? 1.0 : -1.0;
+      const double a = std::min(front, front - dir * tr.length_m);
+      const double b = std::max(front, front - dir * tr.length_m);
+      const Alignment::Point p = alignment_.at(a);
+      VerticalPlane plane;
+      const Eigen::Vector3d tangent(std::cos(p.heading), std::sin(p.heading), 0.0);
+      const Eigen::Vector3d normal(-tangent.y(), tangent.x(), 0.0);
+      plane.origin = Eigen::Vector3d(p.e, p.n, 0.0) + tr.side_offset_m * normal;
+      plane.dir = tangent;
+      plane.u_min = 0.0;
+      plane.u_max = b - a;
+      plane.z_min = tr.bottom_m;
+      plane.z_max = tr.top_m;
+      plane.livery_key = hashKey(streamKey(options_.seed, Stream::TrainLivery), i);
+      // Livery coordinates move with the train: measured from its rear end `a`.
+      sc.planes[static_cast<std::size_t>(k)].push_back(plane);
+    }
+  }
+  sc.mid = cameraPose(t_mid);
+  const VehicleState st = stateAt(t_mid);
+  sc.s_guess = st.along.s_m;
+  sc.heading = st.track.heading;
+  return sc;
+}
+
+void TrackSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance) const {
+  renderer_.render(scene(frame), bed_, alignment_, radiance);
+}
+
+void TrackSimulation::sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const {
+  const auto& p = config_.simulator;
+  const int bits = camera_.bit_depth;
+  const double max_dn = std::ldexp(1.0, bits) - 1.0;
+  image.create(radiance.rows, radiance.cols, bits == 8 ? CV_8UC1 : CV_16UC1);
+  const std::uint64_t key =
+      hashKey(streamKey(options_.seed, Stream::SensorNoise), static_cast<std::uint64_t>(frame));
+  const double cx = camera_.cx(), cy = camera_.cy();
+  const double r_corner2 = std::max(cx, camera_.width - cx) * std::max(cx, camera_.width - cx) +
+                           std::max(cy, camera_.height - cy) * std::max(cy, camera_.height - cy);
+  // Mean reflectance 0.5 in daylight fills `exposure_scale` of the full well.
+  const double electrons_per_unit = p.full_well_e * p.exposure_scale / 0.5;
+  for (int v = 0; v < radiance.rows; ++v) {
+    const float* in = radiance.ptr<float>(v);
+    for (int u = 0; u < radiance.cols; ++u) {
+      const double r2 = ((u - cx) * (u - cx) + (v - cy) * (v - cy)) / r_corner2;
+      double e = in[u] * electrons_per_unit * (1.0 - p.vignetting * r2);
+      e = std::clamp(e, 0.0, p.full_well_e);
+      if (options_.noise) {
+        const double sigma = std::sqrt(e + p.read_noise_e * p.read_noise_e);
+        e += sigma *
+             gaussian(hashKey(key, static_cast<std::uint64_t>(v), static_cast<std::uint64_t>(u)));
+      }
+      const double dn = std::clamp(std::nearbyint(e / p.full_well_e * max_dn), 0.0, max_dn);
+      if (bits == 8)
+        image.ptr<std::uint8_t>(v)[u] = static_cast<std::uint8_t>(dn);
+      else
+        image.ptr<std::uint16_t>(v)[u] = static_cast<std::uint16_t>(dn);
+    }
+  }
+}
+
+void TrackSimulation::render(std::int64_t frame, cv::Mat& image) const {
+  cv::Mat radiance;
+  renderRadiance(frame, radiance);
+  sensor(frame, radiance, image);
+}
+
+Expected<SimulationSummary> simulate(
+    const Config& config, const Scenario& scenario, const TrackSimulationOptions& options,
+    const std::filesystem::path& out,
+    const std::function<void(std::int64_t, std::int64_t)>& progress) {
+  auto sim = TrackSimulation::create(config, scenario, options);
+  if (!sim) return std::unexpected(sim.error());
+  auto writer = SequenceWriter::create(out, (*sim)->sequenceInfo(), kGroundTruthExtraColumns);
+  if (!writer) return std::unexpected(writer.error());
+  SimulationSummary summary;
+  const auto start = std::chrono::steady_clock::now();
+  cv::Mat image;
+  double s_first = 0.0, s_last = 0.0;
+  bool first = true;
+  for (std::int64_t k = 0; k < (*sim)->frameSlots(); ++k) {
+    if ((*sim)->dropped(k)) {
+      ++summary.frames_dropped;
+      continue;
+    }
+    (*sim)->render(k, image);
+    FrameEntry entry;
+    entry.frame = k;
+    entry.t_ns = (*sim)->captureTimeNs(k);
+    entry.exposure_us = config.track.exposure_us;
+    entry.gain_db = config.track.gain_db;
+    if (auto r = writer->writeFrame(SequenceCamera::Track, entry, image); !r)
+      return std::unexpected(r.error());
+    const GroundTruthRow gt = (*sim)->groundTruth(k);
+    if (auto r = writer->writeGroundTruth(gt); !r) return std::unexpected(r.error());
+    if (first) s_first = gt.s_m;
+    s_last = gt.s_m;
+    first = false;
+    ++summary.frames_written;
+    if (progress) progress(k + 1, (*sim)->frameSlots());
+  }
+  if (auto r = writer->close(); !r) return std::unexpected(r.error());
+  summary.duration_s = scenario.duration_s;
+  summary.distance_m = s_last - s_first;
+  summary.render_seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return summary;
+}
+
+}  // namespace trainmouse::sim

@@ -1,0 +1,92 @@
+#pragma once
+// The track camera of a scenario, frame by frame: capture times, dropped frames, ground truth
+// and the rendered, noisy, quantised image. simulate() writes it all as a sequence directory.
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <opencv2/core.hpp>
+#include <optional>
+#include <string>
+
+#include "camera/sim/renderer.hpp"
+#include "camera/sim/scenario.hpp"
+#include "camera/sim/track_bed.hpp"
+#include "core/config.hpp"
+#include "core/error.hpp"
+#include "core/sequence.hpp"
+
+namespace trainmouse::sim {
+
+// Extra columns of groundtruth.csv after the six of FORMATS.md.
+inline const std::vector<std::string> kGroundTruthExtraColumns = {
+    "a_mps2", "bounce_m", "body_pitch_rad", "e_m", "n_m", "light"};
+
+struct TrackSimulationOptions {
+  std::uint64_t seed = 1;
+  std::filesystem::path texture;  // empty: the procedural ballast
+  bool vary_tiles = true;
+  bool sleepers = true;
+  bool rails = true;
+  bool suspension = true;  // body bounce and pitch
+  bool noise = true;       // shot and read noise
+};
+
+struct VehicleState {
+  double t_s = 0.0;
+  AlongTrack along;
+  Alignment::Point track;  // of the vehicle's reference point
+  double bounce_m = 0.0;
+  double body_pitch_rad = 0.0;
+};
+
+class TrackSimulation {
+ public:
+  static Expected<std::unique_ptr<TrackSimulation>> create(const Config& config, Scenario scenario,
+                                                           const TrackSimulationOptions& options);
+
+  const Scenario& scenario() const { return scenario_; }
+  const CameraModel& camera() const { return camera_; }
+  SequenceInfo sequenceInfo() const;
+  std::int64_t frameSlots() const { return frame_slots_; }  // frames including dropped ones
+  bool dropped(std::int64_t frame) const;
+  std::int64_t captureTimeNs(std::int64_t frame) const;  // mid-exposure
+  VehicleState stateAt(double t_s) const;
+  GroundTruthRow groundTruth(std::int64_t frame) const;
+  // Camera pose in the world at time t (body motion included).
+  CameraPose cameraPose(double t_s) const;
+  FrameScene scene(std::int64_t frame) const;
+  // Radiance before the sensor (CV_32F), and the sensor's output (CV_8U or CV_16U).
+  void renderRadiance(std::int64_t frame, cv::Mat& radiance) const;
+  void sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const;
+  void render(std::int64_t frame, cv::Mat& image) const;
+
+ private:
+  TrackSimulation(const Config& config, Scenario scenario, const TrackSimulationOptions& options,
+                  cv::Mat texture);
+  Config config_;
+  Scenario scenario_;
+  TrackSimulationOptions options_;
+  CameraModel camera_;
+  Alignment alignment_;
+  TrackBed bed_;
+  TrackRenderer renderer_;
+  std::int64_t frame_slots_ = 0;
+  double bounce_phase_ = 0.0, pitch_phase_ = 0.0;
+};
+
+struct SimulationSummary {
+  std::int64_t frames_written = 0;
+  std::int64_t frames_dropped = 0;
+  double duration_s = 0.0;
+  double distance_m = 0.0;
+  double render_seconds = 0.0;
+};
+
+// Renders the whole scenario into `out` (a new directory). `progress` is called per frame.
+Expected<SimulationSummary> simulate(
+    const Config& config, const Scenario& scenario, const TrackSimulationOptions& options,
+    const std::filesystem::path& out,
+    const std::function<void(std::int64_t, std::int64_t)>& progress = {});
+
+}  // namespace trainmouse::sim
