@@ -1,1 +1,381 @@
-// placeholder, being written
+#include "core/config.hpp"
+
+#include <fmt/format.h>
+#include <yaml-cpp/yaml.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <optional>
+#include <span>
+#include <sstream>
+
+#include "core/text.hpp"
+#include "core/yaml_reader.hpp"
+
+namespace trainmouse {
+
+namespace {
+
+Range openInterval(double lo, double hi) {
+  return {lo, hi, true, true};
+}
+Range leftOpen(double lo, double hi) {
+  return {lo, hi, true, false};
+}
+
+std::string joined(std::span<const std::string_view> items) {
+  std::string out;
+  for (auto s : items) out += out.empty() ? std::string(s) : ", " + std::string(s);
+  return out;
+}
+
+bool contains(std::span<const std::string_view> items, std::string_view s) {
+  return std::find(items.begin(), items.end(), s) != items.end();
+}
+
+std::string childPath(const YamlMap& parent, std::string_view key) {
+  return parent.path().empty() ? std::string(key) : parent.path() + "." + std::string(key);
+}
+
+// An optional section: the map when present, else an empty map with the same path so that the
+// reading code and its cross-check messages stay the same (values are then the defaults).
+YamlMap section(YamlMap& parent, std::string_view key) {
+  if (parent.has(key)) return parent.map(key);
+  return YamlMap::fromNode(YAML::Node(YAML::NodeType::Map), parent.file(), childPath(parent, key));
+}
+
+// choice() over a list held in an array (the log levels are shared with logging.cpp).
+std::string choiceOf(YamlMap& m, std::string_view key, std::span<const std::string_view> allowed,
+                     std::string fallback) {
+  if (!m.has(key)) return fallback;
+  std::string v = m.string(key);
+  if (!contains(allowed, v))
+    m.fail(key, fmt::format("must be one of {}, got '{}'", joined(allowed), v));
+  return v;
+}
+
+int integerIn(YamlMap& m, std::string_view key, int fallback, double lo, double hi) {
+  return static_cast<int>(m.integer(key, fallback, Range::closed(lo, hi)));
+}
+
+// yaml-cpp keeps both entries of a key written twice and lookups see only the first, so a
+// repeated key would silently lose the value written last. Reject it before reading.
+void rejectDuplicateKeys(const YAML::Node& node, const std::string& file, const std::string& path) {
+  if (node.IsMap()) {
+    std::map<std::string, int> seen;  // key -> line
+    for (const auto& kv : node) {
+      const std::string key = kv.first.Scalar();
+      const int line = kv.first.Mark().line + 1;
+      const std::string child = path.empty() ? key : fmt::format("{}.{}", path, key);
+      if (const auto it = seen.find(key); it != seen.end())
+        throw YamlError(fmt::format("{}:{}: {}: duplicate key (first given at line {})", file, line,
+                                    child, it->second));
+      seen.emplace(key, line);
+      rejectDuplicateKeys(kv.second, file, child);
+    }
+  } else if (node.IsSequence()) {
+    for (std::size_t i = 0; i < node.size(); ++i)
+      rejectDuplicateKeys(node[i], file, fmt::format("{}[{}]", path, i));
+  }
+}
+
+constexpr std::string_view kModelKeys[] = {"width", "height",     "bit_depth",
+                                           "K",     "distortion", "mount"};
+
+CameraConfig readCamera(YamlMap m, bool model_required) {
+  CameraConfig c;
+  c.enabled = m.boolean("enabled", c.enabled);
+  c.driver = m.choice("driver", {"v4l2", "aravis", "replay", "sim"}, c.driver);
+  c.device = m.string("device", c.device);
+  c.rate_hz = m.number("rate_hz", c.rate_hz, Range::closed(1.0, 1000.0));
+  c.exposure_us = m.number("exposure_us", c.exposure_us, Range::closed(1.0, 1e6));
+  c.gain_db = m.number("gain_db", c.gain_db, Range::closed(0.0, 48.0));
+  const double period_us = 1e6 / c.rate_hz;
+  if (c.exposure_us > period_us)
+    m.fail("exposure_us",
+           fmt::format("must not exceed the frame period 1e6 / rate_hz = {} us, got {}",
+                       formatNumber(period_us), formatNumber(c.exposure_us)));
+  // A disabled camera may leave out its model; whatever is given is still checked in full.
+  const bool any_model_key =
+      std::any_of(std::begin(kModelKeys), std::end(kModelKeys), [&](auto k) { return m.has(k); });
+  if (model_required || c.enabled || any_model_key) c.model = readCameraModel(m);
+  m.finish();
+  return c;
+}
+
+// Every corner of the rectified region must project into the track camera's image, in front of
+// the camera, or the rectifier would sample outside the frame.
+// Errors name the `rectified:` line itself (or no line when the section is left out).
+void checkRectifiedVisible(const YamlMap& root, const YamlMap& rect, const RectifiedRegion& r,
+                           const CameraModel& cam) {
+  const auto failRegion = [&](const std::string& message) {
+    if (root.has("rectified")) root.fail("rectified", message);
+    rect.failHere(message);
+  };
+  const Eigen::Matrix3d R = cameraToVehicle(cam.mount);
+  const Eigen::Vector3d C = cameraCentreInVehicle(cam.mount);
+  for (const double ahead : {r.ahead_min_m, r.ahead_max_m}) {
+    for (const double side : {r.lateral_half_width_m, -r.lateral_half_width_m}) {
+      const std::string corner =
+          fmt::format("corner ({} m ahead, {} m {})", formatNumber(ahead),
+                      formatNumber(std::abs(side)), side > 0.0 ? "left" : "right");
+      const Eigen::Vector3d p_cam = R.transpose() * (Eigen::Vector3d(ahead, side, 0.0) - C);
+      if (!(p_cam.z() > 1e-6))
+        failRegion(fmt::format(
+            "{} is behind the track camera: check cameras.track.mount or the rectified region",
+            corner));
+      const Eigen::Vector2d px = projectToPixel(cam, p_cam);
+      const bool inside =
+          px.x() >= 0.0 && px.x() <= cam.width - 1.0 && px.y() >= 0.0 && px.y() <= cam.height - 1.0;
+      if (!inside)
+        failRegion(fmt::format(
+            "{} is outside the track camera's image (pixel {:.1f}, {:.1f}); the image is {}x{}: "
+            "adjust cameras.track (K, mount) or shrink the rectified region",
+            corner, px.x(), px.y(), cam.width, cam.height));
+    }
+  }
+}
+
+Config parseRoot(YamlMap& root, const std::string& source) {
+  Config cfg;
+  cfg.source_file = source;
+  cfg.track_gauge_m = root.number("track_gauge_m", cfg.track_gauge_m, Range::closed(0.5, 2.0));
+
+  // cameras
+  {
+    YamlMap cams = root.map("cameras");
+    cfg.track = readCamera(cams.map("track"), true);
+    if (cams.has("tags")) {
+      cfg.tags = readCamera(cams.map("tags"), false);
+    } else {
+      cfg.tags.enabled = false;
+    }
+    cams.finish();
+  }
+
+  // rectified
+  {
+    YamlMap m = section(root, "rectified");
+    auto& r = cfg.rectified;
+    r.ahead_min_m = m.number("ahead_min_m", r.ahead_min_m, Range::positive());
+    r.ahead_max_m = m.number("ahead_max_m", r.ahead_max_m, Range::positive());
+    r.lateral_half_width_m =
+        m.number("lateral_half_width_m", r.lateral_half_width_m, Range::positive());
+    r.ground_sampling_m =
+        m.number("ground_sampling_m", r.ground_sampling_m, Range::closed(0.0005, 0.05));
+    m.finish();
+    if (!(r.ahead_max_m > r.ahead_min_m))
+      m.fail("ahead_max_m", fmt::format("must be > rectified.ahead_min_m ({}), got {}",
+                                        formatNumber(r.ahead_min_m), formatNumber(r.ahead_max_m)));
+    if (!(2.0 * r.lateral_half_width_m > cfg.track_gauge_m))
+      m.fail(
+          "lateral_half_width_m",
+          fmt::format("must be > track_gauge_m / 2 ({}) so that both rails are in the "
+                      "rectified view, got {}",
+                      formatNumber(cfg.track_gauge_m / 2.0), formatNumber(r.lateral_half_width_m)));
+    checkRectifiedVisible(root, m, r, cfg.track.model);
+  }
+
+  // mouse
+  {
+    YamlMap m = section(root, "mouse");
+    auto& p = cfg.mouse;
+    p.refinement = m.choice("refinement", {"lucas_kanade", "gradient_average"}, p.refinement);
+    p.gradient_threshold =
+        m.number("gradient_threshold", p.gradient_threshold, Range::nonNegative());
+    p.template_length_m = m.number("template_length_m", p.template_length_m, Range::positive());
+    p.template_width_m = m.number("template_width_m", p.template_width_m, Range::positive());
+    p.search_band_px = m.number("search_band_px", p.search_band_px, Range::closed(1.0, 200.0));
+    p.ambiguity_ratio = m.number("ambiguity_ratio", p.ambiguity_ratio, leftOpen(0.0, 1.0));
+    p.lk_iterations = integerIn(m, "lk_iterations", p.lk_iterations, 1, 50);
+    p.max_speed_mps = m.number("max_speed_mps", p.max_speed_mps, Range::closed(1.0, 150.0));
+    m.finish();
+    const auto& r = cfg.rectified;
+    if (p.template_width_m > 2.0 * r.lateral_half_width_m)
+      m.fail("template_width_m",
+             fmt::format("must be <= 2 * rectified.lateral_half_width_m ({}), got {}",
+                         formatNumber(2.0 * r.lateral_half_width_m),
+                         formatNumber(p.template_width_m)));
+    const double length = r.ahead_max_m - r.ahead_min_m;
+    if (p.template_length_m > length)
+      m.fail("template_length_m",
+             fmt::format("must be <= the rectified length ahead_max_m - ahead_min_m ({}), got {}",
+                         formatNumber(length), formatNumber(p.template_length_m)));
+    // At top speed the template moves this far between two frames; it must stay in the view.
+    const double per_frame = p.max_speed_mps / cfg.track.rate_hz;
+    if (per_frame > length - p.template_length_m)
+      m.fail("max_speed_mps",
+             fmt::format("at {} m/s and cameras.track.rate_hz {} the track moves {} m per frame, "
+                         "more than the rectified region leaves around the template ({} m)",
+                         formatNumber(p.max_speed_mps), formatNumber(cfg.track.rate_hz),
+                         formatNumber(per_frame), formatNumber(length - p.template_length_m)));
+  }
+
+  // sfm
+  {
+    YamlMap m = section(root, "sfm");
+    auto& p = cfg.sfm;
+    p.enabled = m.boolean("enabled", p.enabled);
+    p.max_features = integerIn(m, "max_features", p.max_features, 10, 100000);
+    p.grid_cols = integerIn(m, "grid_cols", p.grid_cols, 1, 64);
+    p.grid_rows = integerIn(m, "grid_rows", p.grid_rows, 1, 64);
+    p.knn = integerIn(m, "knn", p.knn, 1, 20);
+    p.epipole_tolerance_px =
+        m.number("epipole_tolerance_px", p.epipole_tolerance_px, Range::positive());
+    m.finish();
+  }
+
+  // tags (the detector; the camera is cameras.tags)
+  {
+    YamlMap m = section(root, "tags");
+    auto& p = cfg.tag_detector;
+    p.enabled = m.boolean("enabled", p.enabled);
+    p.family = m.choice("family",
+                        {"tag36h11", "tag25h9", "tag16h5", "tagStandard41h12", "tagStandard52h13",
+                         "tagCircle21h7", "tagCircle49h12", "tagCustom48h12"},
+                        p.family);
+    p.decimate = m.number("decimate", p.decimate, Range::closed(1.0, 8.0));
+    p.sigma = m.number("sigma", p.sigma, Range::nonNegative());
+    p.refine_edges = m.boolean("refine_edges", p.refine_edges);
+    p.threads = integerIn(m, "threads", p.threads, 1, 16);
+    p.map_file = m.string("map_file", p.map_file);
+    m.finish();
+  }
+
+  // fusion
+  {
+    YamlMap m = section(root, "fusion");
+    auto& p = cfg.fusion;
+    p.jerk_psd = m.number("jerk_psd", p.jerk_psd, Range::positive());
+    p.gate_probability = m.number("gate_probability", p.gate_probability, openInterval(0.0, 1.0));
+    p.tag_lag_frames = integerIn(m, "tag_lag_frames", p.tag_lag_frames, 0, 600);
+    p.confidence = m.number("confidence", p.confidence, openInterval(0.5, 1.0));
+    m.finish();
+  }
+
+  // can
+  {
+    YamlMap m = section(root, "can");
+    auto& p = cfg.can;
+    p.enabled = m.boolean("enabled", p.enabled);
+    p.interface = m.string("interface", p.interface);
+    if (p.interface.empty()) m.fail("interface", "must not be empty (e.g. can0)");
+    if (p.interface.size() > 15)
+      m.fail("interface", fmt::format("must be at most 15 characters (IFNAMSIZ - 1), got '{}' "
+                                      "({} characters)",
+                                      p.interface, p.interface.size()));
+    p.dbc_file = m.string("dbc_file", p.dbc_file);
+    if (p.enabled && p.dbc_file.empty())
+      m.fail("dbc_file", "must name the DBC file when can.enabled is true");
+    p.tx_queue_limit = integerIn(m, "tx_queue_limit", p.tx_queue_limit, 1, 4096);
+    m.finish();
+  }
+
+  // gpio
+  {
+    YamlMap m = section(root, "gpio");
+    auto& p = cfg.gpio;
+    p.enabled = m.boolean("enabled", p.enabled);
+    p.chip = m.string("chip", p.chip);
+    p.trigger_line = integerIn(m, "trigger_line", p.trigger_line, -1, 1023);
+    p.valid_line = integerIn(m, "valid_line", p.valid_line, -1, 1023);
+    if (p.trigger_line >= 0 && p.trigger_line == p.valid_line)
+      m.fail("valid_line", fmt::format("must differ from gpio.trigger_line ({})", p.trigger_line));
+    m.finish();
+  }
+
+  // logging
+  {
+    YamlMap m = section(root, "logging");
+    auto& p = cfg.logging;
+    p.level = choiceOf(m, "level", LoggingConfig::kLevels, p.level);
+    if (m.has("categories")) {
+      YamlMap cats = m.map("categories");
+      for (const std::string& name : cats.keys()) {
+        if (!contains(LoggingConfig::kCategories, name))
+          cats.fail(name, fmt::format("unknown log category, expected one of {}",
+                                      joined(LoggingConfig::kCategories)));
+        p.categories[name] = choiceOf(cats, name, LoggingConfig::kLevels, "");
+      }
+      cats.finish();
+    }
+    m.finish();
+  }
+
+  // realtime
+  {
+    YamlMap m = section(root, "realtime");
+    auto& p = cfg.realtime;
+    p.loop_priority = integerIn(m, "loop_priority", p.loop_priority, 0, 99);
+    p.loop_cpu = integerIn(m, "loop_cpu", p.loop_cpu, -1, 1023);
+    p.lock_memory = m.boolean("lock_memory", p.lock_memory);
+    m.finish();
+  }
+
+  // simulator
+  {
+    YamlMap m = section(root, "simulator");
+    auto& p = cfg.simulator;
+    p.texture_m_per_px =
+        m.number("texture_m_per_px", p.texture_m_per_px, Range::closed(0.0005, 0.01));
+    p.full_well_e = m.number("full_well_e", p.full_well_e, Range::positive());
+    p.read_noise_e = m.number("read_noise_e", p.read_noise_e, Range::nonNegative());
+    p.exposure_scale = m.number("exposure_scale", p.exposure_scale, Range::closed(0.01, 1.0));
+    p.vignetting = m.number("vignetting", p.vignetting, Range::closed(0.0, 0.9));
+    p.supersampling = integerIn(m, "supersampling", p.supersampling, 4, 16);
+    p.bounce_amplitude_m =
+        m.number("bounce_amplitude_m", p.bounce_amplitude_m, Range::closed(0.0, 0.05));
+    p.bounce_frequency_hz =
+        m.number("bounce_frequency_hz", p.bounce_frequency_hz, Range::closed(0.0, 20.0));
+    p.pitch_amplitude_rad =
+        m.number("pitch_amplitude_rad", p.pitch_amplitude_rad, Range::closed(0.0, 0.05));
+    p.pitch_frequency_hz =
+        m.number("pitch_frequency_hz", p.pitch_frequency_hz, Range::closed(0.0, 20.0));
+    p.threads = integerIn(m, "threads", p.threads, 0, 256);
+    m.finish();
+  }
+
+  root.finish();
+  return cfg;
+}
+
+}  // namespace
+
+Expected<Config> parseConfig(const std::string& yaml_text, const std::string& name) {
+  try {
+    YAML::Node node;
+    try {
+      node = YAML::Load(yaml_text);
+    } catch (const YAML::Exception& e) {
+      return fail(fmt::format("{}:{}: YAML syntax error: {}", name, e.mark.line + 1, e.msg));
+    }
+    if (!node.IsDefined() || node.IsNull())
+      return fail(fmt::format("{}: file is empty, expected a map of settings", name));
+    rejectDuplicateKeys(node, name, "");
+    YamlMap root = YamlMap::fromNode(node, name);
+    return parseRoot(root, name);
+  } catch (const YamlError& e) {
+    return fail(e.what());
+  } catch (const YAML::Exception& e) {
+    return fail(fmt::format("{}: {}", name, e.what()));
+  }
+}
+
+Expected<Config> loadConfig(const std::filesystem::path& file) {
+  const std::string name = file.string();
+  // Read here rather than through YamlMap::loadFile so that the text goes through the same
+  // checks as parseConfig (duplicate keys need the raw node); the messages are the same.
+  std::error_code ec;
+  if (std::filesystem::is_directory(file, ec))
+    return fail(fmt::format("{}: is a directory, expected a YAML file", name));
+  std::ifstream in(file, std::ios::binary);
+  if (!in) return fail(fmt::format("{}: cannot open file", name));
+  std::stringstream text;
+  text << in.rdbuf();
+  if (in.bad()) return fail(fmt::format("{}: cannot read file", name));
+  return parseConfig(text.str(), name);
+}
+
+}  // namespace trainmouse

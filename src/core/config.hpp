@@ -2,10 +2,12 @@
 // The daemon's configuration (config/trainmouse.yaml), as typed structs with their defaults in
 // one place. loadConfig() validates everything: unknown keys, types and ranges, each error
 // naming file, line and key path.
+#include <array>
 #include <cstdint>
 #include <filesystem>
 #include <map>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "core/error.hpp"
@@ -85,6 +87,14 @@ struct GpioConfig {
 struct LoggingConfig {
   std::string level = "info";                    // trace | debug | info | warn | error | off
   std::map<std::string, std::string> categories;  // per src/ folder, e.g. mouse: debug
+
+  // The valid level names and logger categories, shared by the config and the --log-level
+  // parser.
+  static constexpr std::array<std::string_view, 6> kLevels{"trace", "debug", "info",
+                                                           "warn",  "error", "off"};
+  static constexpr std::array<std::string_view, 12> kCategories{
+      "core",     "mouse", "sfm", "tags",   "fusion", "output",
+      "pipeline", "app",   "sim", "camera", "can",    "gpio"};
 };
 
 struct RealtimeConfig {

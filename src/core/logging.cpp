@@ -1,1 +1,152 @@
-// placeholder, being written
+#include "core/logging.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+
+#include <algorithm>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <span>
+
+namespace trainmouse {
+
+namespace {
+
+constexpr const char* kPattern = "[%H:%M:%S.%e] [%n] [%l] %v";
+
+struct Settings {
+  spdlog::level::level_enum default_level = spdlog::level::info;
+  std::map<std::string, spdlog::level::level_enum, std::less<>> categories;
+
+  spdlog::level::level_enum levelOf(std::string_view category) const {
+    const auto it = categories.find(category);
+    return it == categories.end() ? default_level : it->second;
+  }
+};
+
+// Guards the settings and the creation of loggers (so that two threads asking for the same new
+// category do not both try to register it).
+std::mutex& mutex() {
+  static std::mutex m;
+  return m;
+}
+
+Settings& settings() {
+  static Settings s;
+  return s;
+}
+
+std::string joined(std::span<const std::string_view> items) {
+  std::string out;
+  for (auto s : items) out += out.empty() ? std::string(s) : ", " + std::string(s);
+  return out;
+}
+
+std::optional<spdlog::level::level_enum> parseLevel(std::string_view s) {
+  if (s == "trace") return spdlog::level::trace;
+  if (s == "debug") return spdlog::level::debug;
+  if (s == "info") return spdlog::level::info;
+  if (s == "warn") return spdlog::level::warn;
+  if (s == "error") return spdlog::level::err;
+  if (s == "off") return spdlog::level::off;
+  return std::nullopt;
+}
+
+bool isCategory(std::string_view s) {
+  const auto& c = LoggingConfig::kCategories;
+  return std::find(c.begin(), c.end(), s) != c.end();
+}
+
+std::string_view trim(std::string_view s) {
+  while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t')) s.remove_suffix(1);
+  return s;
+}
+
+std::string unknownLevel(std::string_view where, std::string_view level) {
+  return fmt::format("{}: unknown level '{}' (expected one of {})", where, level,
+                     joined(LoggingConfig::kLevels));
+}
+
+std::string unknownCategory(std::string_view where, std::string_view category) {
+  return fmt::format("{}: unknown category '{}' (expected one of {})", where, category,
+                     joined(LoggingConfig::kCategories));
+}
+
+Expected<Settings> buildSettings(const LoggingConfig& config, std::string_view command_line) {
+  Settings s;
+  const auto level = parseLevel(config.level);
+  if (!level) return fail(unknownLevel("logging.level", config.level));
+  s.default_level = *level;
+  for (const auto& [category, text] : config.categories) {
+    if (!isCategory(category)) return fail(unknownCategory("logging.categories", category));
+    const auto l = parseLevel(text);
+    if (!l) return fail(unknownLevel(fmt::format("logging.categories.{}", category), text));
+    s.categories[category] = *l;
+  }
+
+  // The command line on top, entry by entry (a later entry wins over an earlier one).
+  if (trim(command_line).empty()) return s;
+  std::string_view rest = command_line;
+  while (true) {
+    const auto comma = rest.find(',');
+    const std::string_view entry = trim(rest.substr(0, comma));
+    if (entry.empty()) return fail(fmt::format("--log-level: empty entry in '{}'", command_line));
+    const auto eq = entry.find('=');
+    if (eq == std::string_view::npos) {
+      // A bare level is the default for every category without a level of its own.
+      const auto l = parseLevel(entry);
+      if (!l) return fail(unknownLevel("--log-level", entry));
+      s.default_level = *l;
+    } else {
+      const std::string_view category = trim(entry.substr(0, eq));
+      const std::string_view text = trim(entry.substr(eq + 1));
+      if (!isCategory(category)) return fail(unknownCategory("--log-level", category));
+      const auto l = parseLevel(text);
+      if (!l) return fail(unknownLevel("--log-level", text));
+      s.categories[std::string(category)] = *l;
+    }
+    if (comma == std::string_view::npos) break;
+    rest = rest.substr(comma + 1);
+  }
+  return s;
+}
+
+}  // namespace
+
+std::shared_ptr<spdlog::logger> logger(std::string_view category) {
+  const std::string name(category);
+  if (auto existing = spdlog::get(name)) return existing;
+  std::lock_guard lock(mutex());
+  if (auto existing = spdlog::get(name)) return existing;
+  // Built, levelled and formatted before it is registered, so that no other thread can see it
+  // with the wrong level.
+  auto sink = std::make_shared<spdlog::sinks::stderr_color_sink_mt>();
+  auto log = std::make_shared<spdlog::logger>(name, std::move(sink));
+  log->set_pattern(kPattern);
+  log->set_level(settings().levelOf(name));
+  try {
+    spdlog::register_logger(log);
+  } catch (const spdlog::spdlog_ex&) {
+    // Registered meanwhile by code that does not go through this function.
+    if (auto existing = spdlog::get(name)) return existing;
+    throw;
+  }
+  return log;
+}
+
+Expected<void> configureLogging(const LoggingConfig& config, std::string_view command_line) {
+  auto built = buildSettings(config, command_line);
+  if (!built) return std::unexpected(built.error());
+  std::lock_guard lock(mutex());
+  settings() = std::move(*built);
+  const Settings& s = settings();
+  spdlog::apply_all([&s](const std::shared_ptr<spdlog::logger>& log) {
+    log->set_level(s.levelOf(log->name()));
+    log->set_pattern(kPattern);
+  });
+  return {};
+}
+
+}  // namespace trainmouse
