@@ -45,7 +45,12 @@ TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
 Expected<std::unique_ptr<TrackSimulation>> TrackSimulation::create(
     const Config& config, Scenario scenario, const TrackSimulationOptions& options) {
   cv::Mat texture;
-  if (options.texture.empty()) {
+  if (!options.texture_image.empty()) {
+    const cv::Mat& t = options.texture_image;
+    if (t.type() != CV_32FC1 || t.rows != t.cols || (t.cols & (t.cols - 1)) != 0)
+      return fail("simulator texture: must be a square, power-of-two, CV_32F grey image");
+    texture = t.clone();
+  } else if (options.texture.empty()) {
     texture = makeProceduralBallast(options.seed, 1024, config.simulator.texture_m_per_px);
   } else {
     auto t = loadTextureImage(options.texture);

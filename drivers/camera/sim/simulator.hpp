@@ -25,6 +25,7 @@ inline const std::vector<std::string> kGroundTruthExtraColumns = {
 struct TrackSimulationOptions {
   std::uint64_t seed = 1;
   std::filesystem::path texture;  // empty: the procedural ballast
+  cv::Mat texture_image;          // grey CV_32F in [0, 1], square power of two: used if set
   bool vary_tiles = true;
   bool sleepers = true;
   bool rails = true;
