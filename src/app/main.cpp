@@ -45,6 +45,7 @@ struct SimulateOptions {
   std::uint64_t seed = 1;
   std::string texture;
   std::optional<double> duration;
+  std::optional<double> start;
   std::optional<std::int64_t> frames;
   std::optional<double> speed;
   std::optional<double> drop_probability;
@@ -73,7 +74,7 @@ int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
     std::fprintf(stderr, "trainmouse simulate: --scenario: %s\n", scenario.error().message.c_str());
     return kExitBadInput;
   }
-  sim::ScenarioOverrides ov{o.duration, o.frames, o.speed, o.drop_probability};
+  sim::ScenarioOverrides ov{o.duration, o.start, o.frames, o.speed, o.drop_probability};
   if (auto r = sim::applyOverrides(*scenario, ov, cfg->track.rate_hz); !r) {
     std::fprintf(stderr, "trainmouse simulate: %s\n", r.error().message.c_str());
     return kExitBadInput;
@@ -82,8 +83,8 @@ int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
   opt.seed = o.seed;
   opt.texture = o.texture;
   opt.suspension = !o.no_suspension;
-  log->info("rendering scenario {} ({:.3f} s) into {} with seed {}", scenario->name,
-            scenario->duration_s, o.out, o.seed);
+  log->info("rendering scenario {} from {:.3f} s to {:.3f} s into {} with seed {}", scenario->name,
+            scenario->start_s, scenario->duration_s, o.out, o.seed);
   auto progress = [&](std::int64_t done, std::int64_t total) {
     if (!o.quiet && (done % 60 == 0 || done == total)) log->info("frame {}/{}", done, total);
   };
@@ -135,7 +136,8 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   simulate->add_option("--texture", so.texture,
                        "ground texture photo (grey, top-down); default: procedural ballast");
-  simulate->add_option("--duration", so.duration, "override the duration, seconds");
+  simulate->add_option("--start", so.start, "start the cut this many seconds into the scenario");
+  simulate->add_option("--duration", so.duration, "length of the cut, seconds");
   simulate->add_option("--frames", so.frames, "override the duration by a number of frames");
   simulate->add_option("--speed", so.speed, "constant speed in km/h instead of the profile");
   simulate->add_option("--drop-probability", so.drop_probability, "dropped-frame probability");

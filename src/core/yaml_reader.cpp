@@ -2,6 +2,7 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <sstream>
@@ -9,6 +10,23 @@
 #include "core/text.hpp"
 
 namespace trainmouse {
+
+namespace {
+std::size_t editDistance(std::string_view a, std::string_view b) {
+  std::vector<std::size_t> row(b.size() + 1);
+  for (std::size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (std::size_t i = 1; i <= a.size(); ++i) {
+    std::size_t diagonal = row[0];
+    row[0] = i;
+    for (std::size_t j = 1; j <= b.size(); ++j) {
+      const std::size_t above = row[j];
+      row[j] = std::min({row[j] + 1, row[j - 1] + 1, diagonal + (a[i - 1] == b[j - 1] ? 0 : 1)});
+      diagonal = above;
+    }
+  }
+  return row[b.size()];
+}
+}  // namespace
 
 bool Range::contains(double v) const {
   if (min_open ? !(v > min) : !(v >= min)) return false;
@@ -99,6 +117,14 @@ YAML::Node YamlMap::value(std::string_view key) const {
       read_->insert(std::string(key));
       return kv.second;
     }
+  }
+  // A typo must be named: a key present but unknown that is close to the missing one.
+  for (const auto& kv : node_) {
+    const std::string& k = kv.first.Scalar();
+    if (!read_->contains(k) && editDistance(k, key) <= 2)
+      failAt(line(), path_.empty() ? std::string("document") : path_,
+             fmt::format("missing required key '{}' (did you mean it by '{}' at line {}?)", key, k,
+                         kv.first.Mark().line + 1));
   }
   failAt(line(), path_.empty() ? std::string("document") : path_,
          fmt::format("missing required key '{}'", key));

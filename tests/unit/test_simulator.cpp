@@ -227,7 +227,8 @@ TEST(SimulatorGeometry, StraightDownCameraShowsTheTextureItself) {
 sim::Scenario cutScenario(const std::string& name, std::int64_t frames) {
   auto s = sim::builtinScenario(name);
   EXPECT_TRUE(s) << s.error().message;
-  EXPECT_TRUE(sim::applyOverrides(*s, {std::nullopt, frames, std::nullopt, std::nullopt}, 60.0));
+  EXPECT_TRUE(sim::applyOverrides(
+      *s, {std::nullopt, std::nullopt, frames, std::nullopt, std::nullopt}, 60.0));
   return *s;
 }
 
@@ -302,6 +303,22 @@ TEST_F(SimulatorOutput, ValidateAcceptsWhatSimulateWrites) {
   EXPECT_LE(hi, 1023.0);
 }
 
+TEST_F(SimulatorOutput, ACutFromTheMiddleKeepsScenarioTimeAndFrameNumbers) {
+  Config cfg = smallConfig(160, 128, 350.0);
+  auto s = *sim::builtinScenario("brake-140-0");
+  ASSERT_TRUE(sim::applyOverrides(s, {std::nullopt, 20.0, 5, std::nullopt, 0.0}, 60.0));
+  ASSERT_TRUE(sim::simulate(cfg, s, {}, root_ / "cut"));
+  auto r = SequenceReader::open(root_ / "cut");
+  ASSERT_TRUE(r) << r.error().message;
+  const auto& frames = r->frames(SequenceCamera::Track);
+  ASSERT_EQ(frames.size(), 5u);
+  EXPECT_EQ(frames.front().frame, 1200);
+  EXPECT_EQ(frames.back().frame, 1204);
+  const auto& gt = r->groundTruth()->rows.front();
+  EXPECT_EQ(gt.s_m, sim::motionAt(s, 20.0).s_m);
+  EXPECT_NEAR(gt.v_mps, 140.0 / 3.6 - 17.0, 1e-9);
+}
+
 TEST_F(SimulatorOutput, EveryScenarioRenders) {
   Config cfg = smallConfig(160, 128, 350.0);
   for (const auto& name : sim::scenarioNames()) {
@@ -317,10 +334,17 @@ TEST(SimulatorScenario, UnknownScenarioAndBadOverridesAreRejected) {
   ASSERT_FALSE(s);
   EXPECT_NE(s.error().message.find("cruise-80"), std::string::npos) << "lists the known ones";
   auto c = *sim::builtinScenario("cruise-80");
-  EXPECT_FALSE(sim::applyOverrides(c, {-1.0, std::nullopt, std::nullopt, std::nullopt}, 60.0));
-  EXPECT_FALSE(sim::applyOverrides(c, {std::nullopt, 0, std::nullopt, std::nullopt}, 60.0));
-  EXPECT_FALSE(sim::applyOverrides(c, {std::nullopt, std::nullopt, 500.0, std::nullopt}, 60.0));
-  EXPECT_FALSE(sim::applyOverrides(c, {std::nullopt, std::nullopt, std::nullopt, 1.0}, 60.0));
+  EXPECT_FALSE(
+      sim::applyOverrides(c, {-1.0, std::nullopt, std::nullopt, std::nullopt, std::nullopt}, 60.0));
+  EXPECT_FALSE(
+      sim::applyOverrides(c, {std::nullopt, std::nullopt, 0, std::nullopt, std::nullopt}, 60.0));
+  EXPECT_FALSE(sim::applyOverrides(
+      c, {std::nullopt, std::nullopt, std::nullopt, 500.0, std::nullopt}, 60.0));
+  EXPECT_FALSE(
+      sim::applyOverrides(c, {std::nullopt, std::nullopt, std::nullopt, std::nullopt, 1.0}, 60.0));
+  EXPECT_FALSE(
+      sim::applyOverrides(c, {std::nullopt, 45.0, std::nullopt, std::nullopt, std::nullopt}, 60.0))
+      << "start beyond the end of cruise-80";
 }
 
 TEST(SimulatorMotion, SpeedProfilesAreIntegratedExactly) {

@@ -78,15 +78,22 @@ Expected<Scenario> builtinScenario(const std::string& name) {
 }
 
 Expected<void> applyOverrides(Scenario& s, const ScenarioOverrides& o, double rate_hz) {
+  if (o.start_s) {
+    if (!(*o.start_s >= 0.0 && *o.start_s < s.duration_s))
+      return fail(fmt::format("--start: must be in [0, {}) s for {}, got {}", s.duration_s, s.name,
+                              *o.start_s));
+    s.start_s = *o.start_s;
+  }
   if (o.duration_s) {
     if (!(*o.duration_s > 0.0) || !std::isfinite(*o.duration_s))
       return fail(fmt::format("--duration: must be > 0 s, got {}", *o.duration_s));
-    s.duration_s = *o.duration_s;
+    s.duration_s = s.start_s + *o.duration_s;
   }
   if (o.frames) {
     if (*o.frames < 1) return fail(fmt::format("--frames: must be >= 1, got {}", *o.frames));
-    // Frames k = 0..N-1 at k / rate: the last one just inside the duration.
-    s.duration_s = (static_cast<double>(*o.frames) - 0.5) / rate_hz;
+    // N frame slots from the first one at or after start_s; the last just inside the duration.
+    const double first = std::ceil(s.start_s * rate_hz - 1e-9);
+    s.duration_s = (first + static_cast<double>(*o.frames) - 0.5) / rate_hz;
   }
   if (o.speed_kmh) {
     if (!std::isfinite(*o.speed_kmh) || std::abs(*o.speed_kmh) > 200.0)

@@ -53,7 +53,8 @@ struct LowTexture {
 struct Scenario {
   std::string name;
   std::string description;
-  double duration_s = 60.0;
+  double duration_s = 60.0;  // scenario time of the end of the sequence
+  double start_s = 0.0;      // scenario time of its first frame (a cut from the middle)
   double initial_speed_mps = 0.0;
   std::vector<SpeedPhase> phases;  // then constant speed
   std::vector<Curve> curves;
@@ -68,12 +69,14 @@ std::vector<std::string> scenarioNames();
 Expected<Scenario> builtinScenario(const std::string& name);
 
 struct ScenarioOverrides {
-  std::optional<double> duration_s;
+  std::optional<double> duration_s;    // length of the cut, from start_s
+  std::optional<double> start_s;       // begin the cut this far into the scenario
   std::optional<std::int64_t> frames;  // at the camera rate: sets the duration
   std::optional<double> speed_kmh;     // constant speed instead of the profile
   std::optional<double> drop_probability;
 };
-// Checks and applies overrides (duration > 0, frames >= 1, speed in [-200, 200] km/h).
+// Checks and applies overrides (start in [0, duration), duration > 0, frames >= 1, speed in
+// [-200, 200] km/h).
 Expected<void> applyOverrides(Scenario& scenario, const ScenarioOverrides& o, double rate_hz);
 
 // Along-track motion from the speed profile, exact (piecewise constant acceleration).

@@ -36,6 +36,7 @@ TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
                           0.072, scenario_.light_zones, scenario_.low_texture}),
       renderer_(camera_, config.simulator.supersampling, config.simulator.threads) {
   const double rate = config_.track.rate_hz;
+  first_frame_ = static_cast<std::int64_t>(std::ceil(scenario_.start_s * rate - 1e-9));
   frame_slots_ = static_cast<std::int64_t>(std::floor(scenario_.duration_s * rate)) + 1;
   const std::uint64_t key = streamKey(options_.seed, Stream::Suspension);
   bounce_phase_ = kTwoPi * uniform01(mix64(key + 1));
@@ -71,7 +72,7 @@ SequenceInfo TrackSimulation::sequenceInfo() const {
 }
 
 bool TrackSimulation::dropped(std::int64_t frame) const {
-  if (frame <= 0 || scenario_.drop_probability <= 0.0) return false;
+  if (frame <= first_frame_ || scenario_.drop_probability <= 0.0) return false;
   return uniform01(hashKey(streamKey(options_.seed, Stream::DroppedFrames),
                            static_cast<std::uint64_t>(frame))) < scenario_.drop_probability;
 }
@@ -231,7 +232,7 @@ Expected<SimulationSummary> simulate(
   cv::Mat image;
   double s_first = 0.0, s_last = 0.0;
   bool first = true;
-  for (std::int64_t k = 0; k < (*sim)->frameSlots(); ++k) {
+  for (std::int64_t k = (*sim)->firstFrame(); k < (*sim)->frameSlots(); ++k) {
     if ((*sim)->dropped(k)) {
       ++summary.frames_dropped;
       continue;
@@ -250,10 +251,11 @@ Expected<SimulationSummary> simulate(
     s_last = gt.s_m;
     first = false;
     ++summary.frames_written;
-    if (progress) progress(k + 1, (*sim)->frameSlots());
+    if (progress)
+      progress(k + 1 - (*sim)->firstFrame(), (*sim)->frameSlots() - (*sim)->firstFrame());
   }
   if (auto r = writer->close(); !r) return std::unexpected(r.error());
-  summary.duration_s = scenario.duration_s;
+  summary.duration_s = scenario.duration_s - scenario.start_s;
   summary.distance_m = s_last - s_first;
   summary.render_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -49,7 +49,8 @@ class TrackSimulation {
   const Scenario& scenario() const { return scenario_; }
   const CameraModel& camera() const { return camera_; }
   SequenceInfo sequenceInfo() const;
-  std::int64_t frameSlots() const { return frame_slots_; }  // frames including dropped ones
+  std::int64_t firstFrame() const { return first_frame_; }  // at or after scenario start_s
+  std::int64_t frameSlots() const { return frame_slots_; }  // end: frames [first, slots)
   bool dropped(std::int64_t frame) const;
   std::int64_t captureTimeNs(std::int64_t frame) const;  // mid-exposure
   VehicleState stateAt(double t_s) const;
@@ -72,6 +73,7 @@ class TrackSimulation {
   Alignment alignment_;
   TrackBed bed_;
   TrackRenderer renderer_;
+  std::int64_t first_frame_ = 0;
   std::int64_t frame_slots_ = 0;
   double bounce_phase_ = 0.0, pitch_phase_ = 0.0;
 };

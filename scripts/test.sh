@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Builds trainmouse (release preset) and runs every test: unit, integration and the checks of
+# the simulator's output by independent tools. Installs what is missing first.
+#   scripts/test.sh               release build, all tests
+#   scripts/test.sh --with-asan   also the unit tests under Address + UndefinedBehavior sanitizers
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+asan=0
+for arg in "$@"; do
+  case "$arg" in
+    --with-asan) asan=1 ;;
+    *) echo "usage: scripts/test.sh [--with-asan]" >&2; exit 2 ;;
+  esac
+done
+
+jobs=$(nproc)
+scripts/install-deps.sh
+cmake --preset release >/dev/null
+cmake --build --preset release -j "$jobs"
+ctest --preset release -j "$jobs"
+
+if [ "$asan" = 1 ]; then
+  echo "== unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
+  cmake --preset asan >/dev/null
+  cmake --build --preset asan -j "$jobs"
+  ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+    ctest --preset asan -j "$jobs" -L unit
+fi
