@@ -21,4 +21,14 @@ done
 "$bin" --config "$cfg" simulate --scenario cruise-80 --speed 144 --frames 10 --no-suspension \
   --drop-probability 0.1 --out "$tmp/fast" -q
 /usr/bin/python3 "$checker" "$tmp/fast" --pairs 4
+# A real photo as the ground texture (CC0 gravel from ../shared/data, 2 mm per texel).
+texture=$src/../shared/data/ambientcg-via-convert_bim_to_pcd/textures/ballast.jpg
+if [ -f "$texture" ]; then
+  "$bin" --config "$cfg" simulate --scenario cruise-80 --texture "$texture" --frames 8 \
+    --no-suspension --drop-probability 0 --out "$tmp/photo" -q
+  "$bin" validate "$tmp/photo" >/dev/null
+  /usr/bin/python3 "$checker" "$tmp/photo" --pairs 4
+else
+  echo "note: $texture absent, photo texture not checked"
+fi
 echo "PASS"

@@ -44,10 +44,15 @@ class TrackRenderer {
   // Radiance (CV_32FC1, reflectance x light) averaged over each pixel and the exposure.
   void render(const FrameScene& scene, const TrackBed& bed, const Alignment& alignment,
               cv::Mat& radiance) const;
+  struct Frame;  // per-frame data shared by the render threads (internal)
 
  private:
-  void renderRows(const FrameScene& scene, const TrackBed& bed, const Alignment& alignment,
-                  cv::Mat& radiance, int first_row, int row_step) const;
+  void renderRowsAny(const Frame& frame, const FrameScene& scene, const TrackBed& bed,
+                     const Alignment& alignment, cv::Mat& radiance, int first_row,
+                     int row_step) const;
+  template <int N>  // samples per axis, 0: n_
+  void renderRows(const Frame& frame, const FrameScene& scene, const TrackBed& bed,
+                  const Alignment& alignment, cv::Mat& radiance, int first_row, int row_step) const;
   CameraModel cam_;
   int n_;
   int threads_;
