@@ -20,6 +20,6 @@ echo "== validating $out"
 "$bin" validate "$out"
 checker=../shared/tools/check-sequence-geometry
 if [ -x "$checker" ] && [ -x /usr/bin/python3 ]; then
-  echo "== independent geometry check ($checker)"
+  echo "== independent geometry check ($checker; it assumes a rigid mount, the render has body bounce and pitch)"
   /usr/bin/python3 "$checker" "$out" --pairs 8 | tail -n 1
 fi

@@ -8,12 +8,13 @@
 #include <thread>
 
 #include "camera/sim/random.hpp"
+#include "camera/sim/row_workers.hpp"
 
 namespace trainmouse::sim {
 
 TrackRenderer::TrackRenderer(const CameraModel& cam, int supersampling, int threads)
     : cam_(cam), n_(supersampling), threads_(threads) {
-  if (threads_ <= 0) threads_ = static_cast<int>(std::max(1U, std::thread::hardware_concurrency()));
+  threads_ = renderThreads(threads_);
   const int w = cam.width + 1, h = cam.height + 1;
   corners_.resize(static_cast<std::size_t>(w) * h);
   // OpenCV convention: pixel (u, v) is centred on integer coordinates, so its corners are at
@@ -304,17 +305,9 @@ void TrackRenderer::render(const FrameScene& scene, const TrackBed& bed, const A
       frame.pose[static_cast<std::size_t>(9 + i) * frame.stride + m] = pose.C_w(i);
   }
   for (const auto& p : scene.planes) frame.planes = frame.planes || !p.empty();
-  const int t = std::min(threads_, cam_.height);
-  if (t <= 1) {
-    renderRowsAny(frame, scene, bed, alignment, radiance, 0, 1);
-    return;
-  }
-  // Interleaved rows balance the work (far rows are cheaper than near ones); every pixel is
-  // computed alone, so the image does not depend on the thread count.
-  std::vector<std::jthread> workers;
-  workers.reserve(static_cast<std::size_t>(t));
-  for (int i = 0; i < t; ++i)
-    workers.emplace_back([&, i] { renderRowsAny(frame, scene, bed, alignment, radiance, i, t); });
+  forInterleavedRows(cam_.height, threads_, [&](int first, int step) {
+    renderRowsAny(frame, scene, bed, alignment, radiance, first, step);
+  });
 }
 
 }  // namespace trainmouse::sim

@@ -7,6 +7,7 @@
 #include <cmath>
 
 #include "camera/sim/random.hpp"
+#include "camera/sim/row_workers.hpp"
 
 namespace trainmouse::sim {
 
@@ -193,24 +194,26 @@ void TrackSimulation::sensor(std::int64_t frame, const cv::Mat& radiance, cv::Ma
                            std::max(cy, camera_.height - cy) * std::max(cy, camera_.height - cy);
   // Mean reflectance 0.5 in daylight fills `exposure_scale` of the full well.
   const double electrons_per_unit = p.full_well_e * p.exposure_scale / 0.5;
-  for (int v = 0; v < radiance.rows; ++v) {
-    const float* in = radiance.ptr<float>(v);
-    for (int u = 0; u < radiance.cols; ++u) {
-      const double r2 = ((u - cx) * (u - cx) + (v - cy) * (v - cy)) / r_corner2;
-      double e = in[u] * electrons_per_unit * (1.0 - p.vignetting * r2);
-      e = std::clamp(e, 0.0, p.full_well_e);
-      if (options_.noise) {
-        const double sigma = std::sqrt(e + p.read_noise_e * p.read_noise_e);
-        e += sigma *
-             gaussian(hashKey(key, static_cast<std::uint64_t>(v), static_cast<std::uint64_t>(u)));
+  forInterleavedRows(radiance.rows, renderThreads(p.threads), [&](int first, int step) {
+    for (int v = first; v < radiance.rows; v += step) {
+      const float* in = radiance.ptr<float>(v);
+      for (int u = 0; u < radiance.cols; ++u) {
+        const double r2 = ((u - cx) * (u - cx) + (v - cy) * (v - cy)) / r_corner2;
+        double e = in[u] * electrons_per_unit * (1.0 - p.vignetting * r2);
+        e = std::clamp(e, 0.0, p.full_well_e);
+        if (options_.noise) {
+          const double sigma = std::sqrt(e + p.read_noise_e * p.read_noise_e);
+          e += sigma *
+               gaussian(hashKey(key, static_cast<std::uint64_t>(v), static_cast<std::uint64_t>(u)));
+        }
+        const double dn = std::clamp(std::nearbyint(e / p.full_well_e * max_dn), 0.0, max_dn);
+        if (bits == 8)
+          image.ptr<std::uint8_t>(v)[u] = static_cast<std::uint8_t>(dn);
+        else
+          image.ptr<std::uint16_t>(v)[u] = static_cast<std::uint16_t>(dn);
       }
-      const double dn = std::clamp(std::nearbyint(e / p.full_well_e * max_dn), 0.0, max_dn);
-      if (bits == 8)
-        image.ptr<std::uint8_t>(v)[u] = static_cast<std::uint8_t>(dn);
-      else
-        image.ptr<std::uint16_t>(v)[u] = static_cast<std::uint16_t>(dn);
     }
-  }
+  });
 }
 
 void TrackSimulation::render(std::int64_t frame, cv::Mat& image) const {
