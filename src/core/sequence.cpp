@@ -27,6 +27,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
+constexpr std::array<const char*, 3> kFrameColumns{"frame", "t_ns", "file"};
 constexpr std::array<const char*, 6> kGroundTruthColumns{
     "t_ns", "s_m", "v_mps", "lateral_m", "heading_rad", "yaw_rate_rps"};
 constexpr std::array<const char*, 10> kTagMapColumns{
@@ -119,6 +120,26 @@ Expected<void> checkHeaderNames(const CsvText& csv, const std::vector<std::strin
   return {};
 }
 
+// The header must start with `required`, in that order; more columns may follow.
+template <std::size_t N>
+Expected<std::vector<std::string_view>> requiredHeader(const CsvText& csv,
+                                                       const std::array<const char*, N>& required) {
+  auto header = splitCsvLine(csv.lines.front().second);
+  bool ok = header.size() >= N;
+  for (std::size_t i = 0; ok && i < N; ++i) ok = header[i] == required[i];
+  if (!ok) {
+    std::string want;
+    for (const char* c : required) {
+      if (!want.empty()) want += ',';
+      want += c;
+    }
+    return fail(at(csv.file, csv.lines.front().first, "header",
+                   fmt::format("must start with {}, got '{}'", want, joinColumns(header))));
+  }
+  if (auto names = checkHeaderNames(csv, header); !names) return std::unexpected(names.error());
+  return header;
+}
+
 Expected<void> checkFieldCount(const std::string& file, int line, std::size_t got,
                                std::size_t want) {
   if (got == want) return {};
@@ -165,11 +186,9 @@ Expected<std::vector<FrameEntry>> readFramesCsv(const fs::path& cam_dir, bool al
   const std::string& file = csv.file;
   if (csv.lines.empty()) return fail(fmt::format("{}: no frames (file is empty)", file));
 
-  const auto header = splitCsvLine(csv.lines.front().second);
-  if (header.size() < 3 || header[0] != "frame" || header[1] != "t_ns" || header[2] != "file")
-    return fail(at(file, csv.lines.front().first, "header",
-                   fmt::format("must start with frame,t_ns,file, got '{}'", joinColumns(header))));
-  if (auto ok = checkHeaderNames(csv, header); !ok) return std::unexpected(ok.error());
+  auto header_or = requiredHeader(csv, kFrameColumns);
+  if (!header_or) return std::unexpected(header_or.error());
+  const auto& header = *header_or;
   std::optional<std::size_t> exposure_col, gain_col;
   for (std::size_t i = 3; i < header.size(); ++i) {
     if (header[i] == "exposure_us") exposure_col = i;
@@ -237,16 +256,9 @@ Expected<GroundTruth> readGroundTruth(const fs::path& path, const std::vector<Fr
   const CsvText& csv = *csv_or;
   const std::string& file = csv.file;
   if (csv.lines.empty()) return fail(fmt::format("{}: file is empty, expected a header", file));
-  const auto header = splitCsvLine(csv.lines.front().second);
-  bool ok_header = header.size() >= kGroundTruthColumns.size();
-  for (std::size_t i = 0; ok_header && i < kGroundTruthColumns.size(); ++i)
-    ok_header = header[i] == kGroundTruthColumns[i];
-  if (!ok_header)
-    return fail(at(file, csv.lines.front().first, "header",
-                   fmt::format("must start with t_ns,s_m,v_mps,lateral_m,heading_rad,yaw_rate_rps, "
-                               "got '{}'",
-                               joinColumns(header))));
-  if (auto ok = checkHeaderNames(csv, header); !ok) return std::unexpected(ok.error());
+  auto header_or = requiredHeader(csv, kGroundTruthColumns);
+  if (!header_or) return std::unexpected(header_or.error());
+  const auto& header = *header_or;
 
   GroundTruth gt;
   for (std::size_t i = kGroundTruthColumns.size(); i < header.size(); ++i)
@@ -356,15 +368,9 @@ Expected<std::vector<TagMapEntry>> readTagMap(const fs::path& path) {
   const CsvText& csv = *csv_or;
   const std::string& file = csv.file;
   if (csv.lines.empty()) return fail(fmt::format("{}: file is empty, expected a header", file));
-  const auto header = splitCsvLine(csv.lines.front().second);
-  bool ok_header = header.size() >= kTagMapColumns.size();
-  for (std::size_t i = 0; ok_header && i < kTagMapColumns.size(); ++i)
-    ok_header = header[i] == kTagMapColumns[i];
-  if (!ok_header)
-    return fail(at(file, csv.lines.front().first, "header",
-                   fmt::format("must be id,family,size_m,e_m,n_m,u_m,roll_rad,pitch_rad,yaw_rad,"
-                               "s_m, got '{}'",
-                               joinColumns(header))));
+  auto header_or = requiredHeader(csv, kTagMapColumns);
+  if (!header_or) return std::unexpected(header_or.error());
+  const auto& header = *header_or;
 
   std::vector<TagMapEntry> out;
   std::map<std::pair<std::string, std::int64_t>, int> seen;  // (family, id) -> line
