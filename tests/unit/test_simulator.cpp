@@ -224,6 +224,56 @@ TEST(SimulatorGeometry, StraightDownCameraShowsTheTextureItself) {
     EXPECT_LT(ncc(du, dv), best - 0.02) << "shifted by " << du << ", " << dv;
 }
 
+TEST(SimulatorTrackBed, ProceduralBallastIsSeamlessAndSeeded) {
+  const cv::Mat t = sim::makeProceduralBallast(3, 512, 0.002);
+  // Across the wrap-around edge the texture changes no more than between neighbouring columns.
+  auto columnStep = [&](int a, int b) {
+    double sum = 0.0;
+    for (int y = 0; y < t.rows; ++y) sum += std::abs(t.at<float>(y, a) - t.at<float>(y, b));
+    return sum / t.rows;
+  };
+  double inside = 0.0;
+  for (int x = 0; x + 1 < t.cols; ++x) inside += columnStep(x, x + 1);
+  inside /= t.cols - 1;
+  EXPECT_LT(columnStep(t.cols - 1, 0), 2.0 * inside);
+  EXPECT_GT(cv::norm(t, sim::makeProceduralBallast(4, 512, 0.002), cv::NORM_L1), 1000.0);
+  EXPECT_EQ(cv::norm(t, sim::makeProceduralBallast(3, 512, 0.002), cv::NORM_L1), 0.0);
+  // Stones of 30-60 mm: the autocorrelation falls to a half within about a stone radius.
+  cv::Mat z = t - cv::mean(t)[0];
+  auto corr = [&](int lag) {
+    cv::Mat a = z(cv::Rect(0, 0, z.cols - lag, z.rows)),
+            b = z(cv::Rect(lag, 0, z.cols - lag, z.rows));
+    return a.dot(b) / std::sqrt(a.dot(a) * b.dot(b));
+  };
+  int half = 1;
+  while (corr(half) > 0.5) ++half;
+  EXPECT_GE(half * 0.002, 0.004);
+  EXPECT_LE(half * 0.002, 0.03);
+}
+
+TEST(SimulatorTrackBed, TilesAreVariedWithoutExactRepetition) {
+  const cv::Mat t = sim::makeProceduralBallast(3, 256, 0.002);
+  sim::TrackBedParams p;
+  p.sleepers = p.rails = false;
+  const double tile = 256 * 0.002;
+  const sim::TrackBed varied(t, 9, p);
+  p.vary_tiles = false;
+  const sim::TrackBed plain(t, 9, p);
+  int same_varied = 0, same_plain = 0, n = 0;
+  for (double s = 0.013; s < tile; s += 0.0171) {
+    for (double d = 2.1; d < 2.1 + tile; d += 0.0233) {
+      const sim::Footprint f = varied.footprint(0.0005, 0.0005);
+      for (int k = 1; k <= 4; ++k) {
+        same_varied += varied.reflectance(s, d, f) == varied.reflectance(s + k * tile, d, f);
+        same_plain += plain.reflectance(s, d, f) == plain.reflectance(s + k * tile, d, f);
+        ++n;
+      }
+    }
+  }
+  EXPECT_EQ(same_plain, n) << "without variation the texture repeats every tile";
+  EXPECT_LT(same_varied, n / 50) << "with variation no tile repeats another";
+}
+
 sim::Scenario cutScenario(const std::string& name, std::int64_t frames) {
   auto s = sim::builtinScenario(name);
   EXPECT_TRUE(s) << s.error().message;
