@@ -3,14 +3,17 @@
 # the simulator's output by independent tools. Installs what is missing first.
 #   scripts/test.sh               release build, all tests
 #   scripts/test.sh --with-asan   also the unit tests under Address + UndefinedBehavior sanitizers
+#   scripts/test.sh --with-tsan   also the multi-threaded tests under ThreadSanitizer
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 asan=0
+tsan=0
 for arg in "$@"; do
   case "$arg" in
     --with-asan) asan=1 ;;
-    *) echo "usage: scripts/test.sh [--with-asan]" >&2; exit 2 ;;
+    --with-tsan) tsan=1 ;;
+    *) echo "usage: scripts/test.sh [--with-asan] [--with-tsan]" >&2; exit 2 ;;
   esac
 done
 
@@ -26,4 +29,13 @@ if [ "$asan" = 1 ]; then
   cmake --build --preset asan -j "$jobs"
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
     ctest --preset asan -j "$jobs" -L unit
+fi
+
+if [ "$tsan" = 1 ]; then
+  # The threads so far are the simulator's render threads; the daemon's rings and loop join here.
+  echo "== multi-threaded tests under ThreadSanitizer"
+  cmake --preset tsan >/dev/null
+  cmake --build --preset tsan -j "$jobs" --target test_simulator
+  TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$PWD/tests/tsan.supp" \
+    ctest --preset tsan -j "$jobs" -R '^Simulator'
 fi
