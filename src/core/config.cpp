@@ -25,35 +25,8 @@ Range leftOpen(double lo, double hi) {
   return {lo, hi, true, false};
 }
 
-std::string joined(std::span<const std::string_view> items) {
-  std::string out;
-  for (auto s : items) out += out.empty() ? std::string(s) : ", " + std::string(s);
-  return out;
-}
-
 bool contains(std::span<const std::string_view> items, std::string_view s) {
   return std::find(items.begin(), items.end(), s) != items.end();
-}
-
-std::string childPath(const YamlMap& parent, std::string_view key) {
-  return parent.path().empty() ? std::string(key) : parent.path() + "." + std::string(key);
-}
-
-// An optional section: the map when present, else an empty map with the same path so that the
-// reading code and its cross-check messages stay the same (values are then the defaults).
-YamlMap section(YamlMap& parent, std::string_view key) {
-  if (parent.has(key)) return parent.map(key);
-  return YamlMap::fromNode(YAML::Node(YAML::NodeType::Map), parent.file(), childPath(parent, key));
-}
-
-// choice() over a list held in an array (the log levels are shared with logging.cpp).
-std::string choiceOf(YamlMap& m, std::string_view key, std::span<const std::string_view> allowed,
-                     std::string fallback) {
-  if (!m.has(key)) return fallback;
-  std::string v = m.string(key);
-  if (!contains(allowed, v))
-    m.fail(key, fmt::format("must be one of {}, got '{}'", joined(allowed), v));
-  return v;
 }
 
 int integerIn(YamlMap& m, std::string_view key, int fallback, double lo, double hi) {
@@ -157,7 +130,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // rectified
   {
-    YamlMap m = section(root, "rectified");
+    YamlMap m = root.section("rectified");
     auto& r = cfg.rectified;
     r.ahead_min_m = m.number("ahead_min_m", r.ahead_min_m, Range::positive());
     r.ahead_max_m = m.number("ahead_max_m", r.ahead_max_m, Range::positive());
@@ -180,7 +153,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // mouse
   {
-    YamlMap m = section(root, "mouse");
+    YamlMap m = root.section("mouse");
     auto& p = cfg.mouse;
     p.refinement = m.choice("refinement", {"lucas_kanade", "gradient_average"}, p.refinement);
     p.gradient_threshold =
@@ -215,7 +188,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // sfm
   {
-    YamlMap m = section(root, "sfm");
+    YamlMap m = root.section("sfm");
     auto& p = cfg.sfm;
     p.enabled = m.boolean("enabled", p.enabled);
     p.max_features = integerIn(m, "max_features", p.max_features, 10, 100000);
@@ -229,7 +202,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // tags (the detector; the camera is cameras.tags)
   {
-    YamlMap m = section(root, "tags");
+    YamlMap m = root.section("tags");
     auto& p = cfg.tag_detector;
     p.enabled = m.boolean("enabled", p.enabled);
     p.family = m.choice("family",
@@ -246,7 +219,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // fusion
   {
-    YamlMap m = section(root, "fusion");
+    YamlMap m = root.section("fusion");
     auto& p = cfg.fusion;
     p.jerk_psd = m.number("jerk_psd", p.jerk_psd, Range::positive());
     p.gate_probability = m.number("gate_probability", p.gate_probability, openInterval(0.0, 1.0));
@@ -257,7 +230,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // can
   {
-    YamlMap m = section(root, "can");
+    YamlMap m = root.section("can");
     auto& p = cfg.can;
     p.enabled = m.boolean("enabled", p.enabled);
     p.interface = m.string("interface", p.interface);
@@ -275,7 +248,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // gpio
   {
-    YamlMap m = section(root, "gpio");
+    YamlMap m = root.section("gpio");
     auto& p = cfg.gpio;
     p.enabled = m.boolean("enabled", p.enabled);
     p.chip = m.string("chip", p.chip);
@@ -288,16 +261,16 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // logging
   {
-    YamlMap m = section(root, "logging");
+    YamlMap m = root.section("logging");
     auto& p = cfg.logging;
-    p.level = choiceOf(m, "level", LoggingConfig::kLevels, p.level);
+    p.level = m.choice("level", LoggingConfig::kLevels, p.level);
     if (m.has("categories")) {
       YamlMap cats = m.map("categories");
       for (const std::string& name : cats.keys()) {
         if (!contains(LoggingConfig::kCategories, name))
           cats.fail(name, fmt::format("unknown log category, expected one of {}",
-                                      joined(LoggingConfig::kCategories)));
-        p.categories[name] = choiceOf(cats, name, LoggingConfig::kLevels, "");
+                                      joinList(LoggingConfig::kCategories)));
+        p.categories[name] = cats.choice(name, LoggingConfig::kLevels);
       }
       cats.finish();
     }
@@ -306,7 +279,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // realtime
   {
-    YamlMap m = section(root, "realtime");
+    YamlMap m = root.section("realtime");
     auto& p = cfg.realtime;
     p.loop_priority = integerIn(m, "loop_priority", p.loop_priority, 0, 99);
     p.loop_cpu = integerIn(m, "loop_cpu", p.loop_cpu, -1, 1023);
@@ -316,7 +289,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 
   // simulator
   {
-    YamlMap m = section(root, "simulator");
+    YamlMap m = root.section("simulator");
     auto& p = cfg.simulator;
     p.texture_m_per_px =
         m.number("texture_m_per_px", p.texture_m_per_px, Range::closed(0.0005, 0.01));

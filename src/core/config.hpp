@@ -22,7 +22,7 @@ struct CameraConfig {
   double rate_hz = 60.0;
   double exposure_us = 200.0;
   double gain_db = 0.0;
-  CameraModel model;           // size, bit depth, K, distortion, mount
+  CameraModel model;  // size, bit depth, K, distortion, mount
 };
 
 // The area of the rail plane that the correlator rectifies to a top view (vehicle frame).
@@ -41,7 +41,7 @@ struct MouseParams {
   double search_band_px = 6.0;              // around the predicted shift
   double ambiguity_ratio = 0.85;            // best / second-best SSD above this: ambiguous
   int lk_iterations = 5;
-  double max_speed_mps = 44.5;              // 160 km/h
+  double max_speed_mps = 44.5;  // 160 km/h
 };
 
 struct SfmParams {
@@ -64,10 +64,10 @@ struct TagParams {
 };
 
 struct FusionParams {
-  double jerk_psd = 0.5;             // process noise, (m/s^3)^2 / Hz
-  double gate_probability = 0.999;   // Mahalanobis gate
-  int tag_lag_frames = 6;            // fixed lag at which tag fixes enter the filter
-  double confidence = 0.9999;        // for the over/under-reading bounds of s
+  double jerk_psd = 0.5;            // process noise, (m/s^3)^2 / Hz
+  double gate_probability = 0.999;  // Mahalanobis gate
+  int tag_lag_frames = 6;           // fixed lag at which tag fixes enter the filter
+  double confidence = 0.9999;       // for the over/under-reading bounds of s
 };
 
 struct CanConfig {
@@ -85,7 +85,7 @@ struct GpioConfig {
 };
 
 struct LoggingConfig {
-  std::string level = "info";                    // trace | debug | info | warn | error | off
+  std::string level = "info";                     // trace | debug | info | warn | error | off
   std::map<std::string, std::string> categories;  // per src/ folder, e.g. mouse: debug
 
   // The valid level names and logger categories, shared by the config and the --log-level
@@ -108,14 +108,15 @@ struct SimulatorParams {
   double texture_m_per_px = 0.002;  // ground texture scale (1-3 mm per texture pixel)
   double full_well_e = 12000.0;     // electrons at the sensor's full scale
   double read_noise_e = 8.0;        // electrons rms
-  double exposure_scale = 0.55;     // mean reflectance of the scene maps to this fraction of full scale
-  double vignetting = 0.15;         // relative fall-off at the image corner
-  int supersampling = 4;            // per axis, >= 4: area-correct anti-aliasing
+  double exposure_scale =
+      0.55;                  // mean reflectance of the scene maps to this fraction of full scale
+  double vignetting = 0.15;  // relative fall-off at the image corner
+  int supersampling = 4;     // per axis, >= 4: area-correct anti-aliasing
   double bounce_amplitude_m = 0.003;
   double bounce_frequency_hz = 1.4;
   double pitch_amplitude_rad = 0.0035;  // 0.2 degrees
   double pitch_frequency_hz = 1.7;
-  int threads = 0;                  // render threads, 0: all cores (output does not depend on it)
+  int threads = 0;  // render threads, 0: all cores (output does not depend on it)
 };
 
 struct Config {

@@ -9,6 +9,8 @@
 #include <optional>
 #include <span>
 
+#include "core/text.hpp"
+
 namespace trainmouse {
 
 namespace {
@@ -37,12 +39,6 @@ Settings& settings() {
   return s;
 }
 
-std::string joined(std::span<const std::string_view> items) {
-  std::string out;
-  for (auto s : items) out += out.empty() ? std::string(s) : ", " + std::string(s);
-  return out;
-}
-
 std::optional<spdlog::level::level_enum> parseLevel(std::string_view s) {
   if (s == "trace") return spdlog::level::trace;
   if (s == "debug") return spdlog::level::debug;
@@ -66,12 +62,12 @@ std::string_view trim(std::string_view s) {
 
 std::string unknownLevel(std::string_view where, std::string_view level) {
   return fmt::format("{}: unknown level '{}' (expected one of {})", where, level,
-                     joined(LoggingConfig::kLevels));
+                     joinList(LoggingConfig::kLevels));
 }
 
 std::string unknownCategory(std::string_view where, std::string_view category) {
   return fmt::format("{}: unknown category '{}' (expected one of {})", where, category,
-                     joined(LoggingConfig::kCategories));
+                     joinList(LoggingConfig::kCategories));
 }
 
 Expected<Settings> buildSettings(const LoggingConfig& config, std::string_view command_line) {

@@ -27,10 +27,10 @@ namespace fs = std::filesystem;
 
 namespace {
 
-constexpr std::array<const char*, 3> kFrameColumns{"frame", "t_ns", "file"};
-constexpr std::array<const char*, 6> kGroundTruthColumns{
+constexpr std::array<std::string_view, 3> kFrameColumns{"frame", "t_ns", "file"};
+constexpr std::array<std::string_view, 6> kGroundTruthColumns{
     "t_ns", "s_m", "v_mps", "lateral_m", "heading_rad", "yaw_rate_rps"};
-constexpr std::array<const char*, 10> kTagMapColumns{
+constexpr std::array<std::string_view, 10> kTagMapColumns{
     "id", "family", "size_m", "e_m", "n_m", "u_m", "roll_rad", "pitch_rad", "yaw_rad", "s_m"};
 constexpr std::array<std::string_view, 8> kTagFamilies{
     "tag36h11",         "tag25h9",       "tag16h5",        "tagStandard41h12",
@@ -59,15 +59,6 @@ std::string familyList() {
   for (auto f : kTagFamilies) {
     if (!out.empty()) out += ", ";
     out += f;
-  }
-  return out;
-}
-
-std::string joinColumns(const std::vector<std::string_view>& cols) {
-  std::string out;
-  for (auto c : cols) {
-    if (!out.empty()) out += ',';
-    out += c;
   }
   return out;
 }
@@ -122,19 +113,15 @@ Expected<void> checkHeaderNames(const CsvText& csv, const std::vector<std::strin
 
 // The header must start with `required`, in that order; more columns may follow.
 template <std::size_t N>
-Expected<std::vector<std::string_view>> requiredHeader(const CsvText& csv,
-                                                       const std::array<const char*, N>& required) {
+Expected<std::vector<std::string_view>> requiredHeader(
+    const CsvText& csv, const std::array<std::string_view, N>& required) {
   auto header = splitCsvLine(csv.lines.front().second);
   bool ok = header.size() >= N;
   for (std::size_t i = 0; ok && i < N; ++i) ok = header[i] == required[i];
   if (!ok) {
-    std::string want;
-    for (const char* c : required) {
-      if (!want.empty()) want += ',';
-      want += c;
-    }
     return fail(at(csv.file, csv.lines.front().first, "header",
-                   fmt::format("must start with {}, got '{}'", want, joinColumns(header))));
+                   fmt::format("must start with {}, got '{}'", joinList(required, ","),
+                               joinList(header, ","))));
   }
   if (auto names = checkHeaderNames(csv, header); !names) return std::unexpected(names.error());
   return header;

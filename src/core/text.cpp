@@ -41,6 +41,15 @@ std::string formatNumber(double v) {
   return std::string(buf, ptr);
 }
 
+std::string joinList(std::span<const std::string_view> items, std::string_view separator) {
+  std::string out;
+  for (auto item : items) {
+    if (!out.empty()) out += separator;
+    out += item;
+  }
+  return out;
+}
+
 std::vector<std::string_view> splitCsvLine(std::string_view line) {
   if (!line.empty() && line.back() == '\r') line.remove_suffix(1);
   std::vector<std::string_view> out;

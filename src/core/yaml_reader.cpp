@@ -136,6 +136,11 @@ YamlMap YamlMap::map(std::string_view key) {
   return YamlMap(n, file_, childPath(key));
 }
 
+YamlMap YamlMap::section(std::string_view key) {
+  if (has(key)) return map(key);
+  return YamlMap(YAML::Node(YAML::NodeType::Map), file_, childPath(key));
+}
+
 std::optional<YamlMap> YamlMap::optionalMap(std::string_view key) {
   if (!has(key)) return std::nullopt;
   return map(key);
@@ -197,17 +202,14 @@ std::string YamlMap::string(std::string_view key, std::string fallback) {
   return has(key) ? string(key) : fallback;
 }
 
-std::string YamlMap::choice(std::string_view key, std::initializer_list<std::string_view> allowed) {
+std::string YamlMap::choice(std::string_view key, std::span<const std::string_view> allowed) {
   std::string v = string(key);
-  std::string list;
-  for (auto a : allowed) {
+  for (auto a : allowed)
     if (a == v) return v;
-    list += list.empty() ? std::string(a) : ", " + std::string(a);
-  }
-  fail(key, fmt::format("must be one of {}, got '{}'", list, v));
+  fail(key, fmt::format("must be one of {}, got '{}'", joinList(allowed), v));
 }
 
-std::string YamlMap::choice(std::string_view key, std::initializer_list<std::string_view> allowed,
+std::string YamlMap::choice(std::string_view key, std::span<const std::string_view> allowed,
                             std::string fallback) {
   return has(key) ? choice(key, allowed) : fallback;
 }

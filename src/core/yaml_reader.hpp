@@ -14,6 +14,7 @@
 #include <memory>
 #include <optional>
 #include <set>
+#include <span>
 #include <stdexcept>
 #include <string>
 #include <string_view>
@@ -67,6 +68,9 @@ class YamlMap {
 
   YamlMap map(std::string_view key);
   std::optional<YamlMap> optionalMap(std::string_view key);
+  // An optional section: the map when present, else an empty map with the same path, so that
+  // the reading code and its messages stay the same (every value then takes its default).
+  YamlMap section(std::string_view key);
 
   double number(std::string_view key, Range range = Range::any());
   double number(std::string_view key, double fallback, Range range = Range::any());
@@ -76,9 +80,17 @@ class YamlMap {
   bool boolean(std::string_view key, bool fallback);
   std::string string(std::string_view key);
   std::string string(std::string_view key, std::string fallback);
-  std::string choice(std::string_view key, std::initializer_list<std::string_view> allowed);
-  std::string choice(std::string_view key, std::initializer_list<std::string_view> allowed,
+  std::string choice(std::string_view key, std::span<const std::string_view> allowed);
+  std::string choice(std::string_view key, std::span<const std::string_view> allowed,
                      std::string fallback);
+  std::string choice(std::string_view key, std::initializer_list<std::string_view> allowed) {
+    return choice(key, std::span<const std::string_view>(allowed.begin(), allowed.size()));
+  }
+  std::string choice(std::string_view key, std::initializer_list<std::string_view> allowed,
+                     std::string fallback) {
+    return choice(key, std::span<const std::string_view>(allowed.begin(), allowed.size()),
+                  std::move(fallback));
+  }
   // A list of exactly n numbers (n == 0: any length, at least one).
   std::vector<double> numbers(std::string_view key, std::size_t n, Range range = Range::any());
   std::vector<std::string> strings(std::string_view key);
