@@ -79,12 +79,13 @@ cameras:
 # four corners (ahead_min_m and ahead_max_m, at +-lateral_half_width_m) must lie inside the
 # track camera's image; the loader checks this against cameras.track.
 rectified:
-  ahead_min_m: 4.0         # near edge, m ahead of the vehicle origin (> 0)
-  ahead_max_m: 14.0        # far edge, m (> ahead_min_m). Further away is coarser and more
-                           # often hidden by catenary shadows and ballast glare
+  ahead_min_m: 3.5         # near edge, m ahead of the vehicle origin (> 0)
+  ahead_max_m: 9.5         # far edge, m (> ahead_min_m). Further away the camera resolves the
+                           # ground more coarsely, and an error of the pitch moves the view
+                           # more: (d^2 + L^2) / L metres per radian at d metres ahead
   lateral_half_width_m: 1.5  # half width across the track, m (> track_gauge_m / 2, so that both
                              # rails are seen)
-  ground_sampling_m: 0.005 # metres per rectified pixel (0.0005 .. 0.05). Finer costs time
+  ground_sampling_m: 0.01  # metres per rectified pixel (0.0005 .. 0.05). Finer costs time
                            # quadratically; near the camera's own resolution is enough
 
 # The Train Mouse correlator (src/mouse): SSD band search of the keyframe's template in the new

@@ -27,10 +27,10 @@ struct CameraConfig {
 
 // The area of the rail plane that the correlator rectifies to a top view (vehicle frame).
 struct RectifiedRegion {
-  double ahead_min_m = 4.0;
-  double ahead_max_m = 14.0;
+  double ahead_min_m = 3.5;
+  double ahead_max_m = 9.5;
   double lateral_half_width_m = 1.5;
-  double ground_sampling_m = 0.005;  // metres per rectified pixel
+  double ground_sampling_m = 0.01;  // metres per rectified pixel
 };
 
 struct MouseParams {

@@ -3,7 +3,7 @@ file(GLOB unit_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 foreach(src IN LISTS unit_tests)
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
-  target_link_libraries(${name} PRIVATE trainmouse_core trainmouse_sim GTest::gtest_main)
+  target_link_libraries(${name} PRIVATE trainmouse_core trainmouse_mouse trainmouse_sim GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE
     TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     TRAINMOUSE_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data")

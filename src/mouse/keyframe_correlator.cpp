@@ -1,0 +1,406 @@
+#include "mouse/keyframe_correlator.hpp"
+
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <opencv2/imgproc.hpp>
+
+namespace trainmouse::mouse {
+
+namespace {
+
+// The refinement uses at most this many template pixels, the strongest gradients: enough for
+// a precision far below the targets, and a fixed cost per frame.
+constexpr std::size_t kMaxRefinePixels = 4096;
+constexpr std::size_t kMinRefinePixels = 200;
+// Two integer matches closer than this are the same correlation peak.
+constexpr int kPeakExclusionPx = 2;
+
+Eigen::Vector2d apply(const Eigen::Matrix3d& H, const Eigen::Vector2d& p) {
+  const Eigen::Vector3d q = H * Eigen::Vector3d(p.x(), p.y(), 1.0);
+  return q.head<2>() / q.z();
+}
+
+inline float bilinear(const cv::Mat& img, double c, double r) {
+  const int c0 = static_cast<int>(std::floor(c)), r0 = static_cast<int>(std::floor(r));
+  const float fc = static_cast<float>(c - c0), fr = static_cast<float>(r - r0);
+  const float* a = img.ptr<float>(r0) + c0;
+  const float* b = img.ptr<float>(r0 + 1) + c0;
+  const float top = a[0] + fc * (a[1] - a[0]);
+  const float bottom = b[0] + fc * (b[1] - b[0]);
+  return top + fr * (bottom - top);
+}
+
+// Derivative of a homography's image point with respect to its input, at p.
+Eigen::Matrix2d jacobianAt(const Eigen::Matrix3d& H, const Eigen::Vector2d& p) {
+  const Eigen::Vector3d q = H * Eigen::Vector3d(p.x(), p.y(), 1.0);
+  Eigen::Matrix2d J;
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 2; ++j) J(i, j) = (H(i, j) * q.z() - q(i) * H(2, j)) / (q.z() * q.z());
+  return J;
+}
+
+}  // namespace
+
+Expected<KeyframeCorrelator> KeyframeCorrelator::create(const TopViewGeometry& geometry,
+                                                        const MouseParams& params,
+                                                        Refinement refinement) {
+  KeyframeCorrelator k;
+  k.geometry_ = geometry;
+  k.params_ = params;
+  k.refinement_ = refinement;
+  const int tw = static_cast<int>(std::lround(params.template_width_m / geometry.gsd_m));
+  const int th = static_cast<int>(std::lround(params.template_length_m / geometry.gsd_m));
+  if (tw < 16 || th < 16)
+    return fail("mouse: the template would be smaller than 16 x 16 top-view pixels; raise "
+                "template_width_m / template_length_m or lower rectified.ground_sampling_m");
+  if (tw > geometry.cols - 4 || th > geometry.rows - 4)
+    return fail("mouse: the template (template_width_m x template_length_m) does not fit in the "
+                "rectified region with a border");
+  k.template_rect_ = cv::Rect(0, 0, tw, th);
+  k.template_.create(th, tw, CV_32FC1);
+  k.magnitude_.reserve(static_cast<std::size_t>(tw * th));
+  k.tmpl_index_.reserve(static_cast<std::size_t>(tw * th));
+  for (auto* v : {&k.ground_x_, &k.ground_y_}) v->reserve(kMaxRefinePixels);
+  for (auto* v : {&k.tmpl_value_, &k.tmpl_gx_, &k.tmpl_gy_}) v->reserve(kMaxRefinePixels);
+  k.image_gx_.create(geometry.rows, geometry.cols, CV_32FC1);
+  k.image_gy_.create(geometry.rows, geometry.cols, CV_32FC1);
+  return k;
+}
+
+bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& top_to_ground,
+                                     TemplatePlace place) {
+  const int tw = template_rect_.width, th = template_rect_.height;
+  const int margin_c = (geometry_.cols - tw) / 2;
+  const int margin_r =
+      std::min((geometry_.rows - th) / 2,
+               static_cast<int>(std::ceil(params_.search_band_px)) + kPeakExclusionPx + 2);
+  int r0 = (geometry_.rows - th) / 2;
+  if (place == TemplatePlace::Far) r0 = margin_r;
+  if (place == TemplatePlace::Near) r0 = geometry_.rows - th - margin_r;
+  template_rect_ = cv::Rect(margin_c, r0, tw, th);
+  top(template_rect_).copyTo(template_);
+  keyframe_to_ground_ = top_to_ground;
+
+  // Pixels with a gradient above eps_G (paper), the strongest first up to the budget.
+  magnitude_.assign(static_cast<std::size_t>(tw * th), 0.0f);
+  tmpl_index_.clear();
+  const float eps2 = static_cast<float>(params_.gradient_threshold * params_.gradient_threshold);
+  for (int r = 1; r < th - 1; ++r) {
+    const float* row = template_.ptr<float>(r);
+    const float* up = template_.ptr<float>(r - 1);
+    const float* down = template_.ptr<float>(r + 1);
+    for (int c = 1; c < tw - 1; ++c) {
+      const float gx = 0.5f * (row[c + 1] - row[c - 1]);
+      const float gy = 0.5f * (down[c] - up[c]);
+      const float m = gx * gx + gy * gy;
+      if (m > eps2) {
+        magnitude_[static_cast<std::size_t>(r * tw + c)] = m;
+        tmpl_index_.push_back(r * tw + c);
+      }
+    }
+  }
+  if (tmpl_index_.size() < kMinRefinePixels) {
+    has_keyframe_ = false;
+    return false;
+  }
+  if (tmpl_index_.size() > kMaxRefinePixels) {
+    // A total order (magnitude, then index), so the choice never depends on the sort.
+    auto stronger = [&](int a, int b) {
+      const float ma = magnitude_[static_cast<std::size_t>(a)];
+      const float mb = magnitude_[static_cast<std::size_t>(b)];
+      return ma != mb ? ma > mb : a < b;
+    };
+    std::nth_element(tmpl_index_.begin(), tmpl_index_.begin() + kMaxRefinePixels,
+                     tmpl_index_.end(), stronger);
+    tmpl_index_.resize(kMaxRefinePixels);
+    std::sort(tmpl_index_.begin(), tmpl_index_.end());
+  }
+  ground_x_.clear();
+  ground_y_.clear();
+  tmpl_value_.clear();
+  tmpl_gx_.clear();
+  tmpl_gy_.clear();
+  double sum = 0.0, sum2 = 0.0;
+  for (const int idx : tmpl_index_) {
+    const int r = idx / tw, c = idx % tw;
+    const float* row = template_.ptr<float>(r);
+    const Eigen::Vector2d g =
+        apply(top_to_ground, {static_cast<double>(c + template_rect_.x),
+                              static_cast<double>(r + template_rect_.y)});
+    ground_x_.push_back(g.x());
+    ground_y_.push_back(g.y());
+    tmpl_value_.push_back(row[c]);
+    tmpl_gx_.push_back(0.5f * (row[c + 1] - row[c - 1]));
+    tmpl_gy_.push_back(0.5f * (template_.ptr<float>(r + 1)[c] - template_.ptr<float>(r - 1)[c]));
+    sum += row[c];
+    sum2 += double(row[c]) * row[c];
+  }
+  const double n = static_cast<double>(tmpl_index_.size());
+  template_mean_ = sum / n;
+  template_std_ = std::sqrt(std::max(0.0, sum2 / n - template_mean_ * template_mean_));
+  has_keyframe_ = true;
+  return true;
+}
+
+bool KeyframeCorrelator::fits(const Eigen::Matrix3d& top_to_ground, const Eigen::Vector2d& shift_m,
+                              double margin_px) const {
+  if (!has_keyframe_) return false;
+  const Eigen::Matrix3d to_top = top_to_ground.inverse();
+  const cv::Rect& t = template_rect_;
+  for (const auto& corner : {cv::Point2d(t.x, t.y), cv::Point2d(t.x + t.width - 1, t.y),
+                             cv::Point2d(t.x, t.y + t.height - 1),
+                             cv::Point2d(t.x + t.width - 1, t.y + t.height - 1)}) {
+    const Eigen::Vector2d g = apply(keyframe_to_ground_, {corner.x, corner.y}) - shift_m;
+    const Eigen::Vector2d q = apply(to_top, g);
+    if (q.x() < margin_px || q.y() < margin_px || q.x() > geometry_.cols - 1 - margin_px ||
+        q.y() > geometry_.rows - 1 - margin_px)
+      return false;
+  }
+  return true;
+}
+
+ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
+                                             const Eigen::Matrix3d& top_to_ground,
+                                             const Eigen::Vector2d& predicted_shift_m,
+                                             double along_px, double across_px) {
+  ShiftMeasurement m;
+  if (!has_keyframe_) {
+    m.reason = "no keyframe";
+    return m;
+  }
+  const Eigen::Matrix3d to_top = top_to_ground.inverse();
+  const cv::Rect& t = template_rect_;
+  const Eigen::Vector2d centre(t.x + 0.5 * (t.width - 1), t.y + 0.5 * (t.height - 1));
+  const Eigen::Vector2d centre_ground = apply(keyframe_to_ground_, centre);
+
+  // --- Coarse: SSD of the normalised template (zero-mean, unit-variance: a brightness change
+  // of the whole frame does not move the minimum) in a band around the prediction.
+  const Eigen::Vector2d predicted = apply(to_top, centre_ground - predicted_shift_m) - centre;
+  const int band_c = static_cast<int>(std::ceil(across_px));
+  const int band_r = static_cast<int>(std::ceil(along_px));
+  const int x0 = t.x + static_cast<int>(std::lround(predicted.x())) - band_c;
+  const int y0 = t.y + static_cast<int>(std::lround(predicted.y())) - band_r;
+  cv::Rect search(x0, y0, t.width + 2 * band_c, t.height + 2 * band_r);
+  const cv::Rect clipped = search & cv::Rect(1, 1, geometry_.cols - 2, geometry_.rows - 2);
+  if (clipped.width < t.width + 2 || clipped.height < t.height + 2) {
+    m.reason = "template left the view";
+    return m;
+  }
+  cv::matchTemplate(top(clipped), template_, score_, cv::TM_CCOEFF_NORMED);
+  cv::Point best_at;
+  double best_rho = -2.0;
+  for (int r = 0; r < score_.rows; ++r) {
+    const float* s = score_.ptr<float>(r);
+    for (int c = 0; c < score_.cols; ++c)
+      if (s[c] > best_rho) {
+        best_rho = s[c];
+        best_at = {c, r};
+      }
+  }
+  // The second minimum: the best other local extremum of the score, not the flank of the first.
+  double second_rho = -2.0;
+  for (int r = 0; r < score_.rows; ++r) {
+    const float* s = score_.ptr<float>(r);
+    for (int c = 0; c < score_.cols; ++c) {
+      if (s[c] <= second_rho) continue;
+      if (std::abs(c - best_at.x) <= kPeakExclusionPx && std::abs(r - best_at.y) <= kPeakExclusionPx)
+        continue;
+      bool peak = true;
+      for (int dr = -1; dr <= 1 && peak; ++dr)
+        for (int dc = -1; dc <= 1 && peak; ++dc) {
+          const int rr = r + dr, cc = c + dc;
+          if ((dr || dc) && rr >= 0 && cc >= 0 && rr < score_.rows && cc < score_.cols &&
+              score_.ptr<float>(rr)[cc] > s[c])
+            peak = false;
+        }
+      if (peak) second_rho = s[c];
+    }
+  }
+  // Normalised SSD = 2 (1 - rho) for zero-mean, unit-variance patches.
+  m.best_score = 2.0 * (1.0 - best_rho);
+  m.second_score = second_rho > -2.0 ? 2.0 * (1.0 - second_rho) : 4.0;
+  m.ambiguous = m.best_score > params_.ambiguity_ratio * m.second_score;
+  if (!(best_rho > 0.3)) {
+    m.reason = "no match";
+    return m;
+  }
+  if (m.ambiguous) {
+    m.reason = "ambiguous match";
+    return m;
+  }
+  const bool at_edge_c = best_at.x == 0 || best_at.x == score_.cols - 1;
+  const bool at_edge_r = best_at.y == 0 || best_at.y == score_.rows - 1;
+  if (at_edge_c || at_edge_r) {
+    m.reason = "match at the edge of the search band";
+    return m;
+  }
+  const Eigen::Vector2d offset(clipped.x + best_at.x - t.x, clipped.y + best_at.y - t.y);
+
+  // Sub-pixel start for the least-squares refinement: a parabola through the score peak.
+  Eigen::Vector2d start = offset;
+  if (refinement_ == Refinement::LucasKanade) {
+    auto vertex = [](double a, double b, double c) {
+      const double d = a - 2.0 * b + c;
+      return d < 0.0 ? std::clamp(0.5 * (a - c) / d, -0.5, 0.5) : 0.0;
+    };
+    const float* s = score_.ptr<float>(best_at.y);
+    start.x() += vertex(s[best_at.x - 1], s[best_at.x], s[best_at.x + 1]);
+    start.y() += vertex(score_.ptr<float>(best_at.y - 1)[best_at.x], s[best_at.x],
+                        score_.ptr<float>(best_at.y + 1)[best_at.x]);
+  }
+  Eigen::Vector2d D = centre_ground - apply(top_to_ground, centre + start);
+
+  // --- Gradients of this frame's top view over the searched area, central differences.
+  const cv::Rect grad_area = clipped & cv::Rect(1, 1, geometry_.cols - 2, geometry_.rows - 2);
+  for (int r = grad_area.y; r < grad_area.y + grad_area.height; ++r) {
+    const float* row = top.ptr<float>(r);
+    const float* up = top.ptr<float>(r - 1);
+    const float* down = top.ptr<float>(r + 1);
+    float* gx = image_gx_.ptr<float>(r);
+    float* gy = image_gy_.ptr<float>(r);
+    for (int c = grad_area.x; c < grad_area.x + grad_area.width; ++c) {
+      gx[c] = 0.5f * (row[c + 1] - row[c - 1]);
+      gy[c] = 0.5f * (down[c] - up[c]);
+    }
+  }
+  const double c_lo = grad_area.x, c_hi = grad_area.x + grad_area.width - 2.0;
+  const double r_lo = grad_area.y, r_hi = grad_area.y + grad_area.height - 2.0;
+  const std::size_t n = tmpl_index_.size();
+
+  // d(top-view pixel)/d(ground), at the template's centre in this frame.
+  auto pixelPerGround = [&](const Eigen::Vector2d& D_now) {
+    return jacobianAt(to_top, centre_ground - D_now);
+  };
+
+  double gain = 1.0, offset_dn = 0.0;
+  int iterations = 0;
+  double spread_x = 0.0, spread_y = 0.0;
+  Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
+  int used = 0;
+
+  if (refinement_ == Refinement::GradientAverage) {
+    // The paper's estimator, once at the integer match: normal flow of each strong-gradient
+    // pixel along its gradient, averaged; sigma_z from the spread of the responses.
+    const Eigen::Matrix2d M = pixelPerGround(D);
+    double si = 0.0, si2 = 0.0;
+    int k = 0;
+    for (std::size_t i = 0; i < n; ++i) {
+      const Eigen::Vector2d q = apply(to_top, Eigen::Vector2d(ground_x_[i], ground_y_[i]) - D);
+      if (q.x() < c_lo || q.x() > c_hi || q.y() < r_lo || q.y() > r_hi) continue;
+      const double v = bilinear(top, q.x(), q.y());
+      si += v;
+      si2 += v * v;
+      ++k;
+    }
+    if (k < static_cast<int>(kMinRefinePixels)) {
+      m.reason = "template left the view";
+      return m;
+    }
+    const double mean_i = si / k;
+    const double std_i = std::sqrt(std::max(1e-12, si2 / k - mean_i * mean_i));
+    gain = template_std_ / std_i;
+    offset_dn = template_mean_ - gain * mean_i;
+    double sx = 0.0, sy = 0.0, sxx = 0.0, syy = 0.0;
+    for (std::size_t i = 0; i < n; ++i) {
+      const Eigen::Vector2d q = apply(to_top, Eigen::Vector2d(ground_x_[i], ground_y_[i]) - D);
+      if (q.x() < c_lo || q.x() > c_hi || q.y() < r_lo || q.y() > r_hi) continue;
+      const double e = gain * bilinear(top, q.x(), q.y()) + offset_dn - tmpl_value_[i];
+      // d e / d D with the template's gradient (paper: the gradient of the previous image).
+      const Eigen::Vector2d J = -(Eigen::RowVector2d(tmpl_gx_[i], tmpl_gy_[i]) * M).transpose();
+      const double jj = J.squaredNorm();
+      if (!(jj > 0.0)) continue;
+      const Eigen::Vector2d d = -e * J / jj;
+      sx += d.x();
+      sy += d.y();
+      sxx += d.x() * d.x();
+      syy += d.y() * d.y();
+      ++used;
+    }
+    const double mx = sx / used, my = sy / used;
+    spread_x = std::sqrt(std::max(0.0, sxx / used - mx * mx));
+    spread_y = std::sqrt(std::max(0.0, syy / used - my * my));
+    D += Eigen::Vector2d(mx, my);
+    cov << spread_x * spread_x / used, 0.0, 0.0, spread_y * spread_y / used;
+    iterations = 1;
+  } else {
+    // Gauss-Newton on the ground shift, the frame's gain and offset (Lucas-Kanade, forward
+    // additive, gradients of this frame at the warped positions).
+    gain = template_std_ > 0.0 ? 1.0 : 1.0;
+    Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
+    double sse = 0.0;
+    for (int it = 0; it < params_.lk_iterations; ++it) {
+      const Eigen::Matrix2d M = pixelPerGround(D);
+      H.setZero();
+      Eigen::Vector4d b = Eigen::Vector4d::Zero();
+      sse = 0.0;
+      used = 0;
+      double sx = 0.0, sy = 0.0, sxx = 0.0, syy = 0.0;
+      for (std::size_t i = 0; i < n; ++i) {
+        const Eigen::Vector2d q = apply(to_top, Eigen::Vector2d(ground_x_[i], ground_y_[i]) - D);
+        if (q.x() < c_lo || q.x() > c_hi || q.y() < r_lo || q.y() > r_hi) continue;
+        const double v = bilinear(top, q.x(), q.y());
+        const double e = gain * v + offset_dn - tmpl_value_[i];
+        const Eigen::RowVector2d grad(bilinear(image_gx_, q.x(), q.y()),
+                                      bilinear(image_gy_, q.x(), q.y()));
+        const Eigen::Vector2d JD = -gain * (grad * M).transpose();
+        const Eigen::Vector4d J(JD.x(), JD.y(), v, 1.0);
+        H.noalias() += J * J.transpose();
+        b.noalias() += J * e;
+        sse += e * e;
+        const double jj = JD.squaredNorm();
+        if (jj > 0.0) {
+          const Eigen::Vector2d d = -e * JD / jj;
+          sx += d.x();
+          sy += d.y();
+          sxx += d.x() * d.x();
+          syy += d.y() * d.y();
+        }
+        ++used;
+      }
+      if (used < static_cast<int>(kMinRefinePixels)) {
+        m.reason = "template left the view";
+        return m;
+      }
+      const double mx = sx / used, my = sy / used;
+      spread_x = std::sqrt(std::max(0.0, sxx / used - mx * mx));
+      spread_y = std::sqrt(std::max(0.0, syy / used - my * my));
+      const Eigen::Vector4d step = H.ldlt().solve(-b);
+      if (!step.allFinite()) {
+        m.reason = "refinement singular";
+        return m;
+      }
+      D += step.head<2>();
+      gain += step[2];
+      offset_dn += step[3];
+      iterations = it + 1;
+      if (step.head<2>().norm() < 1e-4 * geometry_.gsd_m) break;
+    }
+    const double s2 = sse / std::max(1, used - 4);
+    const Eigen::Matrix4d Hinv = H.inverse();
+    cov = s2 * Hinv.topLeftCorner<2, 2>();
+  }
+
+  const Eigen::Vector2d moved = apply(to_top, centre_ground - D) - centre;
+  if (!D.allFinite() || (moved - offset).cwiseAbs().maxCoeff() > 2.0) {
+    m.reason = "refinement diverged";
+    return m;
+  }
+  m.ok = true;
+  m.shift_m = D;
+  m.cov_m2 = cov;
+  m.dx_px = moved.x();
+  m.dy_px = moved.y();
+  m.sigma_z = spread_x;  // along-track: ground x
+  (void)spread_y;
+  m.gain = gain;
+  m.offset = offset_dn;
+  m.iterations = iterations;
+  m.pixels = used;
+  return m;
+}
+
+}  // namespace trainmouse::mouse

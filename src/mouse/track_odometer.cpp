@@ -1,0 +1,210 @@
+#include "mouse/track_odometer.hpp"
+
+#include <chrono>
+#include <cmath>
+
+namespace trainmouse::mouse {
+
+namespace {
+
+// Standstill: the measured distance stays inside kStillBand of an anchor for kStillFrames
+// frames; motion again once it leaves kMoveBand around the frozen distance.
+constexpr double kStillBand_m = 0.0015;
+constexpr double kMoveBand_m = 0.0025;
+constexpr int kStillFrames = 15;
+// Below this speed a new keyframe goes in the middle of the view: the train may go either way.
+constexpr double kSlow_mps = 0.3;
+
+std::int64_t nowNs() {
+  return std::chrono::duration_cast<std::chrono::nanoseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+TemplatePlace placeFor(double v_mps) {
+  if (v_mps > kSlow_mps) return TemplatePlace::Far;
+  if (v_mps < -kSlow_mps) return TemplatePlace::Near;
+  return TemplatePlace::Middle;
+}
+
+}  // namespace
+
+Refinement refinementFromConfig(const MouseParams& params) {
+  return params.refinement == "gradient_average" ? Refinement::GradientAverage
+                                                 : Refinement::LucasKanade;
+}
+
+Expected<TrackOdometer> TrackOdometer::create(const Config& config) {
+  auto rectifier = Rectifier::create(config.track.model, config.rectified);
+  if (!rectifier) return std::unexpected(rectifier.error());
+  auto correlator = KeyframeCorrelator::create(rectifier->geometry(), config.mouse,
+                                               refinementFromConfig(config.mouse));
+  if (!correlator) return std::unexpected(correlator.error());
+  TrackPoseParams pose_params;
+  pose_params.gauge_m = config.track_gauge_m;
+  TrackPoseEstimator pose(config.track.model, rectifier->geometry(), pose_params);
+  return TrackOdometer(std::move(*rectifier), std::move(*correlator), std::move(pose), config);
+}
+
+TrackOdometer::TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator,
+                             TrackPoseEstimator pose, const Config& config)
+    : rectifier_(std::move(rectifier)),
+      correlator_(std::move(correlator)),
+      pose_estimator_(std::move(pose)),
+      params_(config.mouse),
+      rate_hz_(config.track.rate_hz) {
+  top_.create(rectifier_.geometry().rows, rectifier_.geometry().cols, CV_32FC1);
+}
+
+OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
+                                        const cv::Mat& image) {
+  const std::int64_t t0 = nowNs();
+  OdometryEstimate e;
+  e.frame = frame;
+  e.t_ns = t_ns;
+  ++counters_.frames;
+
+  e.pose = pose_estimator_.estimate(image);
+  if (!e.pose.valid) ++counters_.pose_failures;
+  const std::int64_t t1 = nowNs();
+  rectifier_.rectify(image, top_);
+  const std::int64_t t2 = nowNs();
+  const TopViewGeometry& g = rectifier_.geometry();
+  const Eigen::Matrix3d Q = topViewToGround(g, rectifier_.camera().mount, e.pose.mount);
+
+  auto finish = [&](std::int64_t t3) {
+    e.time_pose_ns = t1 - t0;
+    e.time_rectify_ns = t2 - t1;
+    e.time_match_ns = t3 - t2;
+    e.time_total_ns = t3 - t0;
+    e.keyframe = keyframe_frame_;
+    if (e.valid) ++counters_.valid_frames;
+    return e;
+  };
+
+  if (!started_) {
+    started_ = true;
+    last_frame_ = frame;
+    last_t_ns_ = t_ns;
+    keyframe_frame_ = frame;
+    if (!correlator_.setKeyframe(top_, Q, TemplatePlace::Middle)) e.status = "too little texture";
+    else e.status = "first frame";
+    e.keyframe_switched = true;
+    need_wide_search_ = true;
+    return finish(nowNs());
+  }
+
+  const double dt = static_cast<double>(t_ns - last_t_ns_) * 1e-9;
+  if (!(dt > 0.0) || frame <= last_frame_) {
+    e.status = "capture time or frame number not increasing";
+    e.s_m = last_s_;
+    e.v_mps = last_v_;
+    return finish(nowNs());
+  }
+  const std::int64_t missed = frame - last_frame_ - 1;
+  if (missed > 0) ++counters_.gaps;
+
+  if (!correlator_.hasKeyframe()) {
+    keyframe_s_ = last_s_;
+    last_shift_.setZero();
+    keyframe_frame_ = frame;
+    e.keyframe_switched = correlator_.setKeyframe(top_, Q, placeFor(last_v_));
+    if (e.keyframe_switched) ++counters_.keyframe_switches;
+  }
+
+  const Eigen::Vector2d predicted = last_shift_ + Eigen::Vector2d(last_v_, last_lat_v_) * dt;
+  const double band = params_.search_band_px * static_cast<double>(1 + missed);
+  const double wide = params_.max_speed_mps * dt / g.gsd_m + params_.search_band_px;
+  ShiftMeasurement m;
+  if (correlator_.hasKeyframe()) {
+    if (!need_wide_search_) m = correlator_.measure(top_, Q, predicted, band, band);
+    if (need_wide_search_ || (!m.ok && m.reason != "template left the view")) {
+      ++counters_.wide_searches;
+      m = correlator_.measure(top_, Q, predicted, wide, 2.0 * params_.search_band_px);
+    }
+  } else {
+    m.reason = "too little texture";
+  }
+  if (m.ambiguous) ++counters_.ambiguous;
+  e.gain = m.gain;
+  e.match_ratio = m.second_score > 0.0 ? m.best_score / m.second_score : 0.0;
+
+  double s_measured = 0.0;
+  double var_shift = 0.0;
+  if (m.ok) {
+    s_measured = keyframe_s_ + m.shift_m.x();
+    var_shift = m.cov_m2(0, 0);
+    last_lat_v_ = (m.shift_m.y() - last_shift_.y()) / dt;
+    last_shift_ = m.shift_m;
+    e.dx_px = m.dx_px;
+    e.dy_px = m.dy_px;
+    e.sigma_z = std::sqrt(m.cov_m2(0, 0));
+    need_wide_search_ = false;
+  } else {
+    // Dead reckoning on the last speed; the next frame searches wide.
+    s_measured = last_s_measured_ + last_v_ * dt;
+    last_shift_ = predicted;
+    need_wide_search_ = true;
+  }
+  const double v_measured = (s_measured - last_s_measured_) / dt;
+  last_s_measured_ = s_measured;
+
+  // Standstill: freeze the distance instead of integrating noise.
+  e.s_m = s_measured;
+  e.v_mps = v_measured;
+  if (m.ok) {
+    if (!standstill_) {
+      if (std::abs(s_measured - anchor_s_) < kStillBand_m) {
+        if (++still_frames_ >= kStillFrames) {
+          standstill_ = true;
+          standstill_s_ = anchor_s_;
+        }
+      } else {
+        anchor_s_ = s_measured;
+        still_frames_ = 0;
+      }
+    } else if (std::abs(s_measured - standstill_s_) > kMoveBand_m) {
+      standstill_ = false;
+      e.motion_start = true;
+      anchor_s_ = s_measured;
+      still_frames_ = 0;
+    }
+  }
+  if (standstill_) {
+    e.s_m = standstill_s_;
+    e.v_mps = 0.0;
+  }
+  e.standstill = standstill_;
+  e.lateral_mps = last_lat_v_;
+  e.var_s = keyframe_var_s_ + var_shift;
+  e.var_v = 2.0 * var_shift / (dt * dt);
+
+  e.valid = m.ok && e.pose.valid && std::abs(e.v_mps) <= 1.2 * params_.max_speed_mps &&
+            std::isfinite(e.s_m) && std::isfinite(e.v_mps);
+  if (m.ok && !e.pose.valid) e.status = "rail pose not found";
+  else if (!m.ok) e.status = m.reason;
+  else if (!e.valid) e.status = "implausible speed";
+  else e.status = "ok";
+
+  // Keyframe: keep it while the template, where the next frame will probably find it, stays in
+  // the view; else this frame becomes the keyframe.
+  const Eigen::Vector2d next = last_shift_ + Eigen::Vector2d(e.v_mps, last_lat_v_) * dt * 1.5;
+  if (!correlator_.fits(Q, next, band + 2.0)) {
+    keyframe_s_ = s_measured;
+    keyframe_var_s_ = e.var_s;
+    last_shift_.setZero();
+    keyframe_frame_ = frame;
+    if (correlator_.setKeyframe(top_, Q, placeFor(e.v_mps))) {
+      e.keyframe_switched = true;
+      ++counters_.keyframe_switches;
+    }
+  }
+
+  last_s_ = e.s_m;
+  last_v_ = v_measured;
+  last_frame_ = frame;
+  last_t_ns_ = t_ns;
+  return finish(nowNs());
+}
+
+}  // namespace trainmouse::mouse

@@ -1,0 +1,66 @@
+#pragma once
+// The camera's pose over the track, frame by frame, from the two rails: their inner edges are
+// lines on the rail plane a known gauge apart, so their vanishing point and their width in the
+// image give the camera's pitch, yaw and height over the rails (the body pitches and heaves on
+// its suspension, which a fixed rectification cannot follow). Curvature of the track is fitted
+// too, so that curves do not read as yaw or pitch.
+#include <Eigen/Core>
+#include <opencv2/core.hpp>
+#include <vector>
+
+#include "core/geometry.hpp"
+#include "mouse/rectifier.hpp"
+
+namespace trainmouse::mouse {
+
+struct TrackPose {
+  Mount mount;                 // the camera's mount as seen over the rails this frame
+  double curvature_1pm = 0.0;  // track curvature ahead, 1/m, positive to the left
+  double rms_px = 0.0;         // rms distance of the edge points from the fitted rails
+  int edge_points = 0;         // edge points used
+  bool valid = false;          // false: too few rail edges found; the nominal mount is kept
+};
+
+struct TrackPoseParams {
+  double gauge_m = 1.435;
+  double search_px = 10.0;       // half window around the predicted edge
+  double wide_search_px = 40.0;  // first frame, or after a failed frame
+  int row_step = 4;              // image rows between edge samples
+  int min_points = 40;
+};
+
+class TrackPoseEstimator {
+ public:
+  TrackPoseEstimator(const CameraModel& camera, const TopViewGeometry& region,
+                     const TrackPoseParams& params);
+  // raw: the camera image (CV_8UC1 / CV_16UC1). Starts from the last valid pose.
+  TrackPose estimate(const cv::Mat& raw);
+  void reset();
+
+ private:
+  struct EdgeSample {
+    double u = 0.0, v = 0.0;    // pixel
+    double xn = 0.0, yn = 0.0;  // undistorted normalised coordinates
+    int side = 0;               // +1 left rail's inner edge, -1 right rail's
+  };
+  bool findEdges(const cv::Mat& raw, const TrackPose& prior, double window);
+  TrackPose fit(const TrackPose& start);
+
+  CameraModel camera_;
+  TopViewGeometry region_;
+  TrackPoseParams params_;
+  std::vector<int> rows_;  // image rows sampled
+  std::vector<EdgeSample> samples_;
+  // Work buffers, kept between frames so that the steady state does not allocate.
+  std::vector<double> residuals_, sorted_, r0_, r1_;
+  std::vector<char> inlier_;
+  Eigen::Matrix<double, Eigen::Dynamic, 6> jacobian_;
+  TrackPose last_;
+  bool have_last_ = false;
+};
+
+// Homography of one frame: top-view pixel (c, r, 1) -> true ground (x, y, 1) in the vehicle
+// frame of that frame, for the camera at `actual` while the remap table was built for `nominal`.
+Eigen::Matrix3d topViewToGround(const TopViewGeometry& g, const Mount& nominal, const Mount& actual);
+
+}  // namespace trainmouse::mouse
