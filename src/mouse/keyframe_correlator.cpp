@@ -55,11 +55,13 @@ Expected<KeyframeCorrelator> KeyframeCorrelator::create(const TopViewGeometry& g
   const int tw = static_cast<int>(std::lround(params.template_width_m / geometry.gsd_m));
   const int th = static_cast<int>(std::lround(params.template_length_m / geometry.gsd_m));
   if (tw < 16 || th < 16)
-    return fail("mouse: the template would be smaller than 16 x 16 top-view pixels; raise "
-                "template_width_m / template_length_m or lower rectified.ground_sampling_m");
+    return fail(
+        "mouse: the template would be smaller than 16 x 16 top-view pixels; raise "
+        "template_width_m / template_length_m or lower rectified.ground_sampling_m");
   if (tw > geometry.cols - 4 || th > geometry.rows - 4)
-    return fail("mouse: the template (template_width_m x template_length_m) does not fit in the "
-                "rectified region with a border");
+    return fail(
+        "mouse: the template (template_width_m x template_length_m) does not fit in the "
+        "rectified region with a border");
   k.template_rect_ = cv::Rect(0, 0, tw, th);
   k.template_.create(th, tw, CV_32FC1);
   k.magnitude_.reserve(static_cast<std::size_t>(tw * th));
@@ -114,8 +116,8 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
       const float mb = magnitude_[static_cast<std::size_t>(b)];
       return ma != mb ? ma > mb : a < b;
     };
-    std::nth_element(tmpl_index_.begin(), tmpl_index_.begin() + kMaxRefinePixels,
-                     tmpl_index_.end(), stronger);
+    std::nth_element(tmpl_index_.begin(), tmpl_index_.begin() + kMaxRefinePixels, tmpl_index_.end(),
+                     stronger);
     tmpl_index_.resize(kMaxRefinePixels);
     std::sort(tmpl_index_.begin(), tmpl_index_.end());
   }
@@ -128,9 +130,8 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
   for (const int idx : tmpl_index_) {
     const int r = idx / tw, c = idx % tw;
     const float* row = template_.ptr<float>(r);
-    const Eigen::Vector2d g =
-        apply(top_to_ground, {static_cast<double>(c + template_rect_.x),
-                              static_cast<double>(r + template_rect_.y)});
+    const Eigen::Vector2d g = apply(top_to_ground, {static_cast<double>(c + template_rect_.x),
+                                                    static_cast<double>(r + template_rect_.y)});
     ground_x_.push_back(g.x());
     ground_y_.push_back(g.y());
     tmpl_value_.push_back(row[c]);
@@ -151,9 +152,9 @@ bool KeyframeCorrelator::fits(const Eigen::Matrix3d& top_to_ground, const Eigen:
   if (!has_keyframe_) return false;
   const Eigen::Matrix3d to_top = top_to_ground.inverse();
   const cv::Rect& t = template_rect_;
-  for (const auto& corner : {cv::Point2d(t.x, t.y), cv::Point2d(t.x + t.width - 1, t.y),
-                             cv::Point2d(t.x, t.y + t.height - 1),
-                             cv::Point2d(t.x + t.width - 1, t.y + t.height - 1)}) {
+  for (const auto& corner :
+       {cv::Point2d(t.x, t.y), cv::Point2d(t.x + t.width - 1, t.y),
+        cv::Point2d(t.x, t.y + t.height - 1), cv::Point2d(t.x + t.width - 1, t.y + t.height - 1)}) {
     const Eigen::Vector2d g = apply(keyframe_to_ground_, {corner.x, corner.y}) - shift_m;
     const Eigen::Vector2d q = apply(to_top, g);
     if (q.x() < margin_px || q.y() < margin_px || q.x() > geometry_.cols - 1 - margin_px ||
@@ -207,7 +208,8 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
     const float* s = score_.ptr<float>(r);
     for (int c = 0; c < score_.cols; ++c) {
       if (s[c] <= second_rho) continue;
-      if (std::abs(c - best_at.x) <= kPeakExclusionPx && std::abs(r - best_at.y) <= kPeakExclusionPx)
+      if (std::abs(c - best_at.x) <= kPeakExclusionPx &&
+          std::abs(r - best_at.y) <= kPeakExclusionPx)
         continue;
       bool peak = true;
       for (int dr = -1; dr <= 1 && peak; ++dr)

@@ -24,19 +24,19 @@ enum class TemplatePlace { Far, Middle, Near };
 
 struct ShiftMeasurement {
   bool ok = false;
-  std::string_view reason;     // empty when ok; else a short static explanation
+  std::string_view reason;        // empty when ok; else a short static explanation
   Eigen::Vector2d shift_m{0, 0};  // vehicle travel since the keyframe (x forward, y left), m
   Eigen::Matrix2d cov_m2 = Eigen::Matrix2d::Zero();
-  double dx_px = 0.0;          // template motion in top-view pixels: columns
-  double dy_px = 0.0;          // rows (positive: forward travel)
-  double sigma_z = 0.0;        // paper eq. "sigma": spread of the per-pixel along-track responses, px
-  double best_score = 0.0;     // normalised SSD of the best integer match
-  double second_score = 0.0;   // of the best match outside its neighbourhood
+  double dx_px = 0.0;       // template motion in top-view pixels: columns
+  double dy_px = 0.0;       // rows (positive: forward travel)
+  double sigma_z = 0.0;     // paper eq. "sigma": spread of the per-pixel along-track responses, px
+  double best_score = 0.0;  // normalised SSD of the best integer match
+  double second_score = 0.0;  // of the best match outside its neighbourhood
   bool ambiguous = false;
-  double gain = 1.0;           // brightness of this frame relative to the keyframe
+  double gain = 1.0;  // brightness of this frame relative to the keyframe
   double offset = 0.0;
   int iterations = 0;
-  int pixels = 0;              // template pixels used by the refinement
+  int pixels = 0;  // template pixels used by the refinement
 };
 
 class KeyframeCorrelator {
@@ -72,8 +72,8 @@ class KeyframeCorrelator {
   MouseParams params_;
   Refinement refinement_ = Refinement::LucasKanade;
   bool has_keyframe_ = false;
-  cv::Rect template_rect_;              // in the keyframe's top view
-  cv::Mat template_;                    // CV_32F
+  cv::Rect template_rect_;  // in the keyframe's top view
+  cv::Mat template_;        // CV_32F
   Eigen::Matrix3d keyframe_to_ground_ = Eigen::Matrix3d::Identity();
   // The template pixels the refinement uses (gradient above eps_G, the strongest up to a fixed
   // budget), in raster order: ground point, value and gradient.

@@ -43,9 +43,9 @@ class Rectifier {
   Rectifier() = default;
   CameraModel camera_;
   TopViewGeometry geometry_;
-  cv::Mat map_xy_;     // CV_16SC2 integer source pixel
-  cv::Mat map_frac_;   // CV_16UC1 fractional table index (OpenCV fixed point, 1/32 px)
-  cv::Mat scratch_;    // remap output in the input's depth
+  cv::Mat map_xy_;    // CV_16SC2 integer source pixel
+  cv::Mat map_frac_;  // CV_16UC1 fractional table index (OpenCV fixed point, 1/32 px)
+  cv::Mat scratch_;   // remap output in the input's depth
 };
 
 }  // namespace trainmouse::mouse

@@ -87,8 +87,10 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     last_frame_ = frame;
     last_t_ns_ = t_ns;
     keyframe_frame_ = frame;
-    if (!correlator_.setKeyframe(top_, Q, TemplatePlace::Middle)) e.status = "too little texture";
-    else e.status = "first frame";
+    if (!correlator_.setKeyframe(top_, Q, TemplatePlace::Middle))
+      e.status = "too little texture";
+    else
+      e.status = "first frame";
     e.keyframe_switched = true;
     need_wide_search_ = true;
     return finish(nowNs());
@@ -181,10 +183,14 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
 
   e.valid = m.ok && e.pose.valid && std::abs(e.v_mps) <= 1.2 * params_.max_speed_mps &&
             std::isfinite(e.s_m) && std::isfinite(e.v_mps);
-  if (m.ok && !e.pose.valid) e.status = "rail pose not found";
-  else if (!m.ok) e.status = m.reason;
-  else if (!e.valid) e.status = "implausible speed";
-  else e.status = "ok";
+  if (m.ok && !e.pose.valid)
+    e.status = "rail pose not found";
+  else if (!m.ok)
+    e.status = m.reason;
+  else if (!e.valid)
+    e.status = "implausible speed";
+  else
+    e.status = "ok";
 
   // Keyframe: keep it while the template, where the next frame will probably find it, stays in
   // the view; else this frame becomes the keyframe.

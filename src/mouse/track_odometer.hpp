@@ -17,23 +17,23 @@ namespace trainmouse::mouse {
 struct OdometryEstimate {
   std::int64_t frame = 0;
   std::int64_t t_ns = 0;
-  double s_m = 0.0;     // signed distance travelled since the first frame, m
-  double v_mps = 0.0;   // signed forward speed
+  double s_m = 0.0;    // signed distance travelled since the first frame, m
+  double v_mps = 0.0;  // signed forward speed
   double lateral_mps = 0.0;
-  double var_s = 0.0;   // m^2
-  double var_v = 0.0;   // (m/s)^2
-  bool valid = false;   // passed every check of this frame
+  double var_s = 0.0;  // m^2
+  double var_v = 0.0;  // (m/s)^2
+  bool valid = false;  // passed every check of this frame
   bool standstill = false;
   bool motion_start = false;  // first frame of motion after a standstill
-  double dx_px = 0.0;   // raw correlator shift since the keyframe, top-view pixels
+  double dx_px = 0.0;         // raw correlator shift since the keyframe, top-view pixels
   double dy_px = 0.0;
   double sigma_z = 0.0;
-  std::string_view status;  // "ok" or why the frame is not valid
+  std::string_view status;    // "ok" or why the frame is not valid
   std::int64_t keyframe = 0;  // frame number of the keyframe in use
   bool keyframe_switched = false;
-  double gain = 1.0;          // brightness relative to the keyframe
-  double match_ratio = 0.0;   // best / second-best normalised SSD (lower is more distinct)
-  TrackPose pose;             // the camera over the rails
+  double gain = 1.0;         // brightness relative to the keyframe
+  double match_ratio = 0.0;  // best / second-best normalised SSD (lower is more distinct)
+  TrackPose pose;            // the camera over the rails
   // Stage times of this frame, ns (not part of any output file: they vary run to run).
   std::int64_t time_pose_ns = 0, time_rectify_ns = 0, time_match_ns = 0, time_total_ns = 0;
 };

@@ -11,26 +11,33 @@ namespace trainmouse::mouse {
 
 namespace {
 
-constexpr int kParams = 6;  // pitch, roll, yaw, height, lateral offsets of the mount; curvature
+// Fitted: pitch, yaw, height and lateral offset of the mount, track curvature, rail head width.
 // Two parallel rails fix the rail plane only up to one combination of roll and height (each
 // image line gives a direction, not a depth), so roll stays at the calibrated mount: the body
 // rolls little over its own rails.
-constexpr int kRoll = 1;
+constexpr int kParams = 6;
 using Params = Eigen::Matrix<double, kParams, 1>;
+using Normal = Eigen::Matrix<double, kParams, kParams>;
 
 Mount applyParams(const Mount& base, const Params& p) {
   Mount m = base;
   m.pitch_rad += p[0];
-  m.roll_rad += p[1];
-  m.yaw_rad += p[2];
-  m.height_m += p[3];
-  m.y_m += p[4];
+  m.yaw_rad += p[1];
+  m.height_m += p[2];
+  m.y_m += p[3];
   return m;
 }
 
-// Lateral position of one rail's inner edge at x ahead, vehicle frame.
-double railEdgeY(int side, double half_gauge, double kappa, double x) {
-  return side * half_gauge + 0.5 * kappa * x * x;
+Eigen::Matrix3d cross(const Eigen::Vector3d& w) {
+  Eigen::Matrix3d m;
+  m << 0, -w.z(), w.y(), w.z(), 0, -w.x(), -w.y(), w.x(), 0;
+  return m;
+}
+
+// Lateral position of a rail head edge at x ahead, vehicle frame.
+double railEdgeY(int side, bool outer, double half_gauge, double head_width, double kappa,
+                 double x) {
+  return side * (half_gauge + (outer ? head_width : 0.0)) + 0.5 * kappa * x * x;
 }
 
 template <class Pixel>
@@ -76,18 +83,17 @@ TrackPoseEstimator::TrackPoseEstimator(const CameraModel& camera, const TopViewG
   // near rows see the rails widest apart and locate them best.
   const Eigen::Matrix3d R = cameraToVehicle(camera.mount);
   const Eigen::Vector3d C = cameraCentreInVehicle(camera.mount);
-  const Eigen::Vector3d far(region.ahead_max_m, 0.0, 0.0);
+  const Eigen::Vector3d far(std::max(region.ahead_max_m, params.far_m), 0.0, 0.0);
   const double v_far = projectToPixel(camera, R.transpose() * (far - C)).y();
   const int first = std::max(2, static_cast<int>(std::ceil(v_far)));
   for (int v = first; v <= camera.height - 3; v += std::max(1, params.row_step)) rows_.push_back(v);
-  const std::size_t n = 2 * rows_.size() + 8;
+  const std::size_t n = 4 * rows_.size() + 8;
   samples_.reserve(n);
   residuals_.reserve(n);
   sorted_.reserve(n);
   r0_.reserve(n);
   r1_.reserve(n);
   inlier_.reserve(n);
-  jacobian_.resize(static_cast<Eigen::Index>(n), 6);
   reset();
 }
 
@@ -105,14 +111,18 @@ bool TrackPoseEstimator::findEdges(const cv::Mat& raw, const TrackPose& prior, d
   const double min_contrast = std::ldexp(3.0, camera_.bit_depth - 8);  // DN per pixel
   const int w = static_cast<int>(std::ceil(window));
   for (const int v : rows_) {
-    for (const int side : {+1, -1}) {
+    for (const int edge : {0, 1, 2, 3}) {
+      const int side = edge < 2 ? +1 : -1;
+      const bool outer = edge == 0 || edge == 3;
       // The ground point of this rail edge that projects onto row v (Newton on x).
       double x = region_.ahead_max_m;
       bool found = false;
       Eigen::Vector2d px;
       for (int it = 0; it < 8; ++it) {
         auto project = [&](double xx) {
-          const Eigen::Vector3d P(xx, railEdgeY(side, half_gauge, prior.curvature_1pm, xx), 0.0);
+          const Eigen::Vector3d P(
+              xx, railEdgeY(side, outer, half_gauge, prior.head_width_m, prior.curvature_1pm, xx),
+              0.0);
           const Eigen::Vector3d pc = R.transpose() * (P - C);
           return pc.z() > 1e-3 ? projectToPixel(camera_, pc) : Eigen::Vector2d(-1e9, -1e9);
         };
@@ -131,8 +141,9 @@ bool TrackPoseEstimator::findEdges(const cv::Mat& raw, const TrackPose& prior, d
       const int u0 = static_cast<int>(std::lround(px.x()));
       const int lo = std::max(2, u0 - w), hi = std::min(camera_.width - 3, u0 + w);
       if (hi - lo < 4) continue;
-      // Left rail's inner edge: bright rail head to darker bed, so the gradient falls; right: rises.
-      const double sign = side > 0 ? -1.0 : 1.0;
+      // Left rail's inner edge: bright rail head to darker bed, so the gradient falls; its outer
+      // edge and the right rail's inner edge rise.
+      const double sign = (side > 0) != outer ? -1.0 : 1.0;
       int best = -1;
       double best_g = min_contrast;
       for (int u = lo; u <= hi; ++u) {
@@ -161,6 +172,7 @@ bool TrackPoseEstimator::findEdges(const cv::Mat& raw, const TrackPose& prior, d
       s.u = su / sw;
       s.v = v;
       s.side = side;
+      s.outer = outer;
       const Eigen::Vector2d xn = pixelToNormalised(camera_, {s.u, s.v});
       s.xn = xn.x();
       s.yn = xn.y();
@@ -175,99 +187,110 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
   const double f = camera_.fx();
   const Mount base = camera_.mount;
   Params p;
-  p << start.mount.pitch_rad - base.pitch_rad, start.mount.roll_rad - base.roll_rad,
-      start.mount.yaw_rad - base.yaw_rad, start.mount.height_m - base.height_m,
-      start.mount.y_m - base.y_m, start.curvature_1pm;
-  std::vector<char>& inlier = inlier_;
-  inlier.assign(samples_.size(), 1);
+  p << start.mount.pitch_rad - base.pitch_rad, start.mount.yaw_rad - base.yaw_rad,
+      start.mount.height_m - base.height_m, start.mount.y_m - base.y_m, start.curvature_1pm,
+      start.head_width_m;
+  inlier_.assign(samples_.size(), 1);
+  r0_.resize(samples_.size());
 
-  // Lateral miss of each edge point's ray from its rail on the ground, in image pixels.
-  auto residuals = [&](const Params& q, std::vector<double>& out) {
+  // Residual of each edge point: the lateral miss of its ray from its rail edge on the ground,
+  // in image pixels; with the analytic Jacobian when A and b are given.
+  auto evaluate = [&](const Params& q, Normal* A, Params* b) {
     const Mount m = applyParams(base, q);
-    const Eigen::Matrix3d R = cameraToVehicle(m);
+    const Eigen::Matrix3d Rz = rotationZ(m.yaw_rad), Ry = rotationY(m.pitch_rad);
+    const Eigen::Matrix3d rest = rotationX(m.roll_rad) * cameraAxesToVehicle();
+    const Eigen::Matrix3d R = Rz * Ry * rest;
+    const Eigen::Matrix3d dR_pitch = Rz * Ry * cross(Eigen::Vector3d::UnitY()) * rest;
+    const Eigen::Matrix3d dR_yaw = cross(Eigen::Vector3d::UnitZ()) * R;
     const Eigen::Vector3d C = cameraCentreInVehicle(m);
-    out.resize(samples_.size());
+    const double kappa = q[4], head = q[5];
     for (std::size_t i = 0; i < samples_.size(); ++i) {
       const EdgeSample& s = samples_[i];
-      const Eigen::Vector3d ray = R * Eigen::Vector3d(s.xn, s.yn, 1.0);
+      const Eigen::Vector3d xt(s.xn, s.yn, 1.0);
+      const Eigen::Vector3d ray = R * xt;
       if (!(ray.z() < -1e-6)) {
-        out[i] = 1e3;  // above the horizon for this pose
+        r0_[i] = 1e3;  // above the horizon for this pose
         continue;
       }
       const double t = -C.z() / ray.z();
       const Eigen::Vector3d X = C + t * ray;
-      out[i] = (X.y() - railEdgeY(s.side, half_gauge, q[5], X.x())) * f / t;
+      const double miss = X.y() - railEdgeY(s.side, s.outer, half_gauge, head, kappa, X.x());
+      const double r = miss * f / t;
+      r0_[i] = r;
+      if (!A || !inlier_[i]) continue;
+      // d(miss)/dX = (-kappa x, 1, 0); t = -C_z / ray_z.
+      auto dr = [&](const Eigen::Vector3d& dX, double dt) {
+        return (dX.y() - kappa * X.x() * dX.x()) * f / t - r * dt / t;
+      };
+      Params J;
+      {
+        const Eigen::Vector3d d = dR_pitch * xt;
+        const double dt = C.z() * d.z() / (ray.z() * ray.z());
+        J[0] = dr(t * d + dt * ray, dt);
+      }
+      {
+        const Eigen::Vector3d d = dR_yaw * xt;
+        const double dt = C.z() * d.z() / (ray.z() * ray.z());
+        J[1] = dr(t * d + dt * ray, dt);
+      }
+      {
+        const double dt = -1.0 / ray.z();
+        J[2] = dr(Eigen::Vector3d::UnitZ() + dt * ray, dt);
+      }
+      J[3] = dr(Eigen::Vector3d::UnitY(), 0.0);
+      J[4] = -0.5 * X.x() * X.x() * f / t;
+      J[5] = s.outer ? -s.side * f / t : 0.0;
+      A->noalias() += J * J.transpose();
+      b->noalias() += J * r;
     }
   };
 
-  static constexpr std::array<double, kParams> kStep{1e-6, 1e-6, 1e-6, 1e-5, 1e-5, 1e-7};
-  std::vector<double>& r0 = r0_;
-  std::vector<double>& r1 = r1_;
-  if (jacobian_.rows() < static_cast<Eigen::Index>(samples_.size()))
-    jacobian_.resize(static_cast<Eigen::Index>(2 * rows_.size() + 8), kParams);
-  auto& J = jacobian_;
   const std::array<int, 3> rounds{3, 3, 2};
   double rms = 0.0;
   int used = 0;
+  Normal A_last = Normal::Identity();
   for (std::size_t round = 0; round < rounds.size(); ++round) {
     for (int it = 0; it < rounds[round]; ++it) {
-      residuals(p, r0);
-      if (getenv("TM_DEBUG")) { double ss=0; for (double x: r0) ss+=x*x; fprintf(stderr, "round %zu it %d rms %.4f p %s\n", round, it, std::sqrt(ss/r0.size()), ""); for (int k=0;k<6;++k) fprintf(stderr, " %.6g", p[k]); fprintf(stderr,"\n"); }
-      for (int k = 0; k < kParams; ++k) {
-        if (k == kRoll) {
-          J.col(k).setZero();
-          continue;
-        }
-        Params q = p;
-        q[k] += kStep[static_cast<std::size_t>(k)];
-        residuals(q, r1);
-        for (std::size_t i = 0; i < samples_.size(); ++i)
-          J(static_cast<Eigen::Index>(i), k) = (r1[i] - r0[i]) / kStep[static_cast<std::size_t>(k)];
-      }
-      Eigen::Matrix<double, kParams, kParams> A = Eigen::Matrix<double, kParams, kParams>::Zero();
+      Normal A = Normal::Zero();
       Params b = Params::Zero();
-      for (std::size_t i = 0; i < samples_.size(); ++i) {
-        if (!inlier[i]) continue;
-        const auto row = J.row(static_cast<Eigen::Index>(i));
-        A.noalias() += row.transpose() * row;
-        b.noalias() += row.transpose() * r0[i];
-      }
+      evaluate(p, &A, &b);
       A.diagonal() *= 1.0 + 1e-9;
-      A(kRoll, kRoll) += 1.0;
+      A_last = A;
       const Params step = A.ldlt().solve(-b);
       if (!step.allFinite()) break;
       p += step;
-      if (step.head<3>().cwiseAbs().maxCoeff() < 1e-9 && std::abs(step[3]) < 1e-8) break;
+      if (step.head<2>().cwiseAbs().maxCoeff() < 1e-9 && std::abs(step[2]) < 1e-8) break;
     }
     // Keep the points that fit: a robust scale from the median, then a fixed multiple of it.
-    residuals(p, r0);
+    evaluate(p, nullptr, nullptr);
     residuals_.clear();
-    for (std::size_t i = 0; i < samples_.size(); ++i) residuals_.push_back(std::abs(r0[i]));
-    std::vector<double>& sorted = sorted_;
-    sorted.assign(residuals_.begin(), residuals_.end());
-    std::nth_element(sorted.begin(), sorted.begin() + static_cast<long>(sorted.size() / 2),
-                     sorted.end());
-    const double sigma = 1.4826 * sorted[sorted.size() / 2];
+    for (std::size_t i = 0; i < samples_.size(); ++i) residuals_.push_back(std::abs(r0_[i]));
+    sorted_.assign(residuals_.begin(), residuals_.end());
+    std::nth_element(sorted_.begin(), sorted_.begin() + static_cast<long>(sorted_.size() / 2),
+                     sorted_.end());
+    const double sigma = 1.4826 * sorted_[sorted_.size() / 2];
     const double limit = std::max(3.0 * sigma, 0.25);
     used = 0;
     double ss = 0.0;
     for (std::size_t i = 0; i < samples_.size(); ++i) {
-      inlier[i] = residuals_[i] <= limit ? 1 : 0;
-      if (inlier[i]) {
+      inlier_[i] = residuals_[i] <= limit ? 1 : 0;
+      if (inlier_[i]) {
         ++used;
-        ss += r0[i] * r0[i];
+        ss += r0_[i] * r0_[i];
       }
     }
     rms = used > 0 ? std::sqrt(ss / used) : 0.0;
   }
   TrackPose pose;
   pose.mount = applyParams(base, p);
-  pose.curvature_1pm = p[5];
+  pose.curvature_1pm = p[4];
+  pose.head_width_m = p[5];
   pose.rms_px = rms;
   pose.edge_points = used;
-  pose.valid = p.allFinite() && used >= params_.min_points && rms <= 1.0 &&
-               std::abs(p[0]) < 0.1 && std::abs(p[1]) < 0.1 && std::abs(p[2]) < 0.1 &&
-               std::abs(p[3]) < 0.5 && std::abs(p[4]) < 0.5 && std::abs(p[5]) < 0.02;
+  pose.valid = p.allFinite() && used >= params_.min_points && rms <= 1.0 && std::abs(p[0]) < 0.1 &&
+               std::abs(p[1]) < 0.1 && std::abs(p[2]) < 0.5 && std::abs(p[3]) < 0.5 &&
+               std::abs(p[4]) < 0.02 && p[5] > 0.02 && p[5] < 0.2;
+  (void)A_last;
   return pose;
 }
 

@@ -16,6 +16,7 @@ namespace trainmouse::mouse {
 struct TrackPose {
   Mount mount;                 // the camera's mount as seen over the rails this frame
   double curvature_1pm = 0.0;  // track curvature ahead, 1/m, positive to the left
+  double head_width_m = 0.07;  // rail head width, fitted (UIC 60: 0.072)
   double rms_px = 0.0;         // rms distance of the edge points from the fitted rails
   int edge_points = 0;         // edge points used
   bool valid = false;          // false: too few rail edges found; the nominal mount is kept
@@ -25,7 +26,8 @@ struct TrackPoseParams {
   double gauge_m = 1.435;
   double search_px = 10.0;       // half window around the predicted edge
   double wide_search_px = 40.0;  // first frame, or after a failed frame
-  int row_step = 4;              // image rows between edge samples
+  int row_step = 3;              // image rows between edge samples
+  double far_m = 25.0;           // rails are sampled from this far ahead to the image bottom
   int min_points = 40;
 };
 
@@ -41,7 +43,8 @@ class TrackPoseEstimator {
   struct EdgeSample {
     double u = 0.0, v = 0.0;    // pixel
     double xn = 0.0, yn = 0.0;  // undistorted normalised coordinates
-    int side = 0;               // +1 left rail's inner edge, -1 right rail's
+    int side = 0;               // +1 left rail, -1 right rail
+    bool outer = false;         // the rail head's outer edge (else its inner, gauge face)
   };
   bool findEdges(const cv::Mat& raw, const TrackPose& prior, double window);
   TrackPose fit(const TrackPose& start);
@@ -54,13 +57,13 @@ class TrackPoseEstimator {
   // Work buffers, kept between frames so that the steady state does not allocate.
   std::vector<double> residuals_, sorted_, r0_, r1_;
   std::vector<char> inlier_;
-  Eigen::Matrix<double, Eigen::Dynamic, 6> jacobian_;
   TrackPose last_;
   bool have_last_ = false;
 };
 
 // Homography of one frame: top-view pixel (c, r, 1) -> true ground (x, y, 1) in the vehicle
 // frame of that frame, for the camera at `actual` while the remap table was built for `nominal`.
-Eigen::Matrix3d topViewToGround(const TopViewGeometry& g, const Mount& nominal, const Mount& actual);
+Eigen::Matrix3d topViewToGround(const TopViewGeometry& g, const Mount& nominal,
+                                const Mount& actual);
 
 }  // namespace trainmouse::mouse
