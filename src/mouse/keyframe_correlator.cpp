@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <numeric>
+#include <cstdlib>
 #include <opencv2/imgproc.hpp>
 
 namespace trainmouse::mouse {
@@ -18,6 +19,9 @@ constexpr std::size_t kMaxRefinePixels = 4096;
 constexpr std::size_t kMinRefinePixels = 200;
 // Two integer matches closer than this are the same correlation peak.
 constexpr int kPeakExclusionPx = 2;
+// Rows kept free around a new template, for the search band.
+constexpr int kPatchMargin = 4;
+
 
 Eigen::Vector2d apply(const Eigen::Matrix3d& H, const Eigen::Vector2d& p) {
   const Eigen::Vector3d q = H * Eigen::Vector3d(p.x(), p.y(), 1.0);
@@ -32,6 +36,74 @@ inline float bilinear(const cv::Mat& img, double c, double r) {
   const float top = a[0] + fc * (a[1] - a[0]);
   const float bottom = b[0] + fc * (b[1] - b[0]);
   return top + fr * (bottom - top);
+}
+
+// Cubic B-spline interpolation (Unser): the view is first turned into spline coefficients by a
+// recursive filter, then sampled with the B-spline's weights. Short kernels (bilinear,
+// Catmull-Rom) shift the phase of fine texture between pixels and so pull a least-squares shift
+// towards the half pixel by 0.015 px on ballast; the interpolating spline does not.
+struct Sample {
+  float value, gx, gy;
+};
+
+inline void bsplineWeights(float t, float w[4], float dw[4]) {
+  const float t2 = t * t, t3 = t2 * t, u = 1.0f - t;
+  w[0] = u * u * u / 6.0f;
+  w[1] = (3.0f * t3 - 6.0f * t2 + 4.0f) / 6.0f;
+  w[2] = (-3.0f * t3 + 3.0f * t2 + 3.0f * t + 1.0f) / 6.0f;
+  w[3] = t3 / 6.0f;
+  dw[0] = -0.5f * u * u;
+  dw[1] = 1.5f * t2 - 2.0f * t;
+  dw[2] = -1.5f * t2 + t + 0.5f;
+  dw[3] = 0.5f * t2;
+}
+
+inline Sample bspline(const cv::Mat& coef, double c, double r) {
+  const int c0 = static_cast<int>(std::floor(c)), r0 = static_cast<int>(std::floor(r));
+  float wx[4], dwx[4], wy[4], dwy[4];
+  bsplineWeights(static_cast<float>(c - c0), wx, dwx);
+  bsplineWeights(static_cast<float>(r - r0), wy, dwy);
+  Sample s{0.0f, 0.0f, 0.0f};
+  for (int j = 0; j < 4; ++j) {
+    const float* p = coef.ptr<float>(r0 - 1 + j) + (c0 - 1);
+    const float h = wx[0] * p[0] + wx[1] * p[1] + wx[2] * p[2] + wx[3] * p[3];
+    const float hd = dwx[0] * p[0] + dwx[1] * p[1] + dwx[2] * p[2] + dwx[3] * p[3];
+    s.value += wy[j] * h;
+    s.gx += wy[j] * hd;
+    s.gy += dwy[j] * h;
+  }
+  return s;
+}
+
+// In-place cubic B-spline prefilter of n values spaced `stride` apart (mirror boundaries).
+void splinePrefilter(float* x, int n, int stride) {
+  constexpr double z = -0.2679491924311228;  // sqrt(3) - 2
+  constexpr double gain = (1.0 - z) * (1.0 - 1.0 / z);
+  const int horizon = std::min(n, 24);  // z^24 < 1e-13
+  double sum = 0.0, zk = 1.0;
+  for (int k = 0; k < horizon; ++k) {
+    sum += zk * x[k * stride];
+    zk *= z;
+  }
+  double prev = sum * gain;
+  x[0] = static_cast<float>(prev);
+  for (int k = 1; k < n; ++k) {
+    prev = gain * x[k * stride] + z * prev;
+    x[k * stride] = static_cast<float>(prev);
+  }
+  prev = (z / (z * z - 1.0)) * (prev + z * x[(n - 2) * stride]);
+  x[(n - 1) * stride] = static_cast<float>(prev);
+  for (int k = n - 2; k >= 0; --k) {
+    prev = z * (prev - x[k * stride]);
+    x[k * stride] = static_cast<float>(prev);
+  }
+}
+
+void splineCoefficients(const cv::Mat& src, cv::Mat& coef) {
+  src.copyTo(coef);
+  for (int r = 0; r < coef.rows; ++r) splinePrefilter(coef.ptr<float>(r), coef.cols, 1);
+  const int stride = static_cast<int>(coef.step1());
+  for (int c = 0; c < coef.cols; ++c) splinePrefilter(coef.ptr<float>(0) + c, coef.rows, stride);
 }
 
 // Derivative of a homography's image point with respect to its input, at p.
@@ -68,8 +140,6 @@ Expected<KeyframeCorrelator> KeyframeCorrelator::create(const TopViewGeometry& g
   k.tmpl_index_.reserve(static_cast<std::size_t>(tw * th));
   for (auto* v : {&k.ground_x_, &k.ground_y_}) v->reserve(kMaxRefinePixels);
   for (auto* v : {&k.tmpl_value_, &k.tmpl_gx_, &k.tmpl_gy_}) v->reserve(kMaxRefinePixels);
-  k.image_gx_.create(geometry.rows, geometry.cols, CV_32FC1);
-  k.image_gy_.create(geometry.rows, geometry.cols, CV_32FC1);
   return k;
 }
 
@@ -77,15 +147,16 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
                                      TemplatePlace place) {
   const int tw = template_rect_.width, th = template_rect_.height;
   const int margin_c = (geometry_.cols - tw) / 2;
-  const int margin_r =
-      std::min((geometry_.rows - th) / 2,
-               static_cast<int>(std::ceil(params_.search_band_px)) + kPeakExclusionPx + 2);
+  const int margin_r = std::min(
+      (geometry_.rows - th) / 2,
+      std::max(kPatchMargin, static_cast<int>(std::ceil(params_.search_band_px)) + 3));
   int r0 = (geometry_.rows - th) / 2;
   if (place == TemplatePlace::Far) r0 = margin_r;
   if (place == TemplatePlace::Near) r0 = geometry_.rows - th - margin_r;
   template_rect_ = cv::Rect(margin_c, r0, tw, th);
   top(template_rect_).copyTo(template_);
   keyframe_to_ground_ = top_to_ground;
+  keyframe_to_top_ = top_to_ground.inverse();
 
   // Pixels with a gradient above eps_G (paper), the strongest first up to the budget.
   magnitude_.assign(static_cast<std::size_t>(tw * th), 0.0f);
@@ -256,21 +327,10 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   }
   Eigen::Vector2d D = centre_ground - apply(top_to_ground, centre + start);
 
-  // --- Gradients of this frame's top view over the searched area, central differences.
-  const cv::Rect grad_area = clipped & cv::Rect(1, 1, geometry_.cols - 2, geometry_.rows - 2);
-  for (int r = grad_area.y; r < grad_area.y + grad_area.height; ++r) {
-    const float* row = top.ptr<float>(r);
-    const float* up = top.ptr<float>(r - 1);
-    const float* down = top.ptr<float>(r + 1);
-    float* gx = image_gx_.ptr<float>(r);
-    float* gy = image_gy_.ptr<float>(r);
-    for (int c = grad_area.x; c < grad_area.x + grad_area.width; ++c) {
-      gx[c] = 0.5f * (row[c + 1] - row[c - 1]);
-      gy[c] = 0.5f * (down[c] - up[c]);
-    }
-  }
-  const double c_lo = grad_area.x, c_hi = grad_area.x + grad_area.width - 2.0;
-  const double r_lo = grad_area.y, r_hi = grad_area.y + grad_area.height - 2.0;
+  // Samples stay two pixels inside the searched area (cubic interpolation's support).
+  const cv::Rect grad_area = clipped;
+  const double c_lo = grad_area.x + 1.0, c_hi = grad_area.x + grad_area.width - 3.0;
+  const double r_lo = grad_area.y + 1.0, r_hi = grad_area.y + grad_area.height - 3.0;
   const std::size_t n = tmpl_index_.size();
 
   // d(top-view pixel)/d(ground), at the template's centre in this frame.
@@ -330,8 +390,9 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
     iterations = 1;
   } else {
     // Gauss-Newton on the ground shift, the frame's gain and offset (Lucas-Kanade, forward
-    // additive, gradients of this frame at the warped positions).
-    gain = template_std_ > 0.0 ? 1.0 : 1.0;
+    // additive), sampling this frame by its interpolating cubic spline.
+    splineCoefficients(top(clipped), search_coef_);
+    const Eigen::Vector2d origin(clipped.x, clipped.y);
     Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
     double sse = 0.0;
     for (int it = 0; it < params_.lk_iterations; ++it) {
@@ -344,11 +405,10 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
       for (std::size_t i = 0; i < n; ++i) {
         const Eigen::Vector2d q = apply(to_top, Eigen::Vector2d(ground_x_[i], ground_y_[i]) - D);
         if (q.x() < c_lo || q.x() > c_hi || q.y() < r_lo || q.y() > r_hi) continue;
-        const double v = bilinear(top, q.x(), q.y());
+        const Sample smp = bspline(search_coef_, q.x() - origin.x(), q.y() - origin.y());
+        const double v = smp.value;
         const double e = gain * v + offset_dn - tmpl_value_[i];
-        const Eigen::RowVector2d grad(bilinear(image_gx_, q.x(), q.y()),
-                                      bilinear(image_gy_, q.x(), q.y()));
-        const Eigen::Vector2d JD = -gain * (grad * M).transpose();
+        const Eigen::Vector2d JD = -gain * (Eigen::RowVector2d(smp.gx, smp.gy) * M).transpose();
         const Eigen::Vector4d J(JD.x(), JD.y(), v, 1.0);
         H.noalias() += J * J.transpose();
         b.noalias() += J * e;

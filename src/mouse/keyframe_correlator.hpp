@@ -75,6 +75,8 @@ class KeyframeCorrelator {
   cv::Rect template_rect_;  // in the keyframe's top view
   cv::Mat template_;        // CV_32F
   Eigen::Matrix3d keyframe_to_ground_ = Eigen::Matrix3d::Identity();
+  Eigen::Matrix3d keyframe_to_top_ = Eigen::Matrix3d::Identity();
+  cv::Mat search_coef_;  // spline coefficients of the searched area
   // The template pixels the refinement uses (gradient above eps_G, the strongest up to a fixed
   // budget), in raster order: ground point, value and gradient.
   std::vector<double> ground_x_, ground_y_;
@@ -82,7 +84,7 @@ class KeyframeCorrelator {
   std::vector<int> tmpl_index_;
   std::vector<float> magnitude_;
   double template_mean_ = 0.0, template_std_ = 0.0;
-  cv::Mat score_, image_gx_, image_gy_;  // work images, allocated once
+  cv::Mat score_;  // the SSD band, allocated once
 };
 
 }  // namespace trainmouse::mouse

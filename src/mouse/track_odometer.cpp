@@ -63,6 +63,17 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   e.frame = frame;
   e.t_ns = t_ns;
   ++counters_.frames;
+  const CameraModel& cam = rectifier_.camera();
+  const int depth = cam.bit_depth == 8 ? CV_8U : CV_16U;
+  if (image.rows != cam.height || image.cols != cam.width ||
+      image.type() != CV_MAKETYPE(depth, 1)) {
+    // Never measured: a frame of another camera or format would read as a wrong motion.
+    e.status = "frame does not match the track camera (size, bit depth)";
+    e.s_m = last_s_;
+    e.v_mps = last_v_;
+    e.time_total_ns = nowNs() - t0;
+    return e;
+  }
 
   e.pose = pose_estimator_.estimate(image);
   if (!e.pose.valid) ++counters_.pose_failures;

@@ -298,6 +298,8 @@ TrackPose TrackPoseEstimator::estimate(const cv::Mat& raw) {
   const double window = have_last_ ? params_.search_px : params_.wide_search_px;
   TrackPose pose;
   if (findEdges(raw, last_, window)) pose = fit(last_);
+  // After a wide search, look again closely around what it found: fewer stray edges.
+  if (!have_last_ && pose.valid && findEdges(raw, pose, params_.search_px)) pose = fit(pose);
   if (!pose.valid) {
     TrackPose kept = last_;
     kept.valid = false;
