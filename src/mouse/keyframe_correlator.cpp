@@ -4,9 +4,9 @@
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <limits>
 #include <numeric>
-#include <cstdlib>
 #include <opencv2/imgproc.hpp>
 
 namespace trainmouse::mouse {
@@ -15,13 +15,12 @@ namespace {
 
 // The refinement uses at most this many template pixels, the strongest gradients: enough for
 // a precision far below the targets, and a fixed cost per frame.
-constexpr std::size_t kMaxRefinePixels = 4096;
+constexpr std::size_t kMaxRefinePixels = 2048;
 constexpr std::size_t kMinRefinePixels = 200;
-// Two integer matches closer than this are the same correlation peak.
-constexpr int kPeakExclusionPx = 2;
+// Two matches closer than this (half-resolution pixels) are the same correlation peak.
+constexpr int kPeakExclusionHalfPx = 1;
 // Rows kept free around a new template, for the search band.
 constexpr int kPatchMargin = 4;
-
 
 Eigen::Vector2d apply(const Eigen::Matrix3d& H, const Eigen::Vector2d& p) {
   const Eigen::Vector3d q = H * Eigen::Vector3d(p.x(), p.y(), 1.0);
@@ -75,35 +74,59 @@ inline Sample bspline(const cv::Mat& coef, double c, double r) {
   return s;
 }
 
-// In-place cubic B-spline prefilter of n values spaced `stride` apart (mirror boundaries).
-void splinePrefilter(float* x, int n, int stride) {
-  constexpr double z = -0.2679491924311228;  // sqrt(3) - 2
-  constexpr double gain = (1.0 - z) * (1.0 - 1.0 / z);
-  const int horizon = std::min(n, 24);  // z^24 < 1e-13
-  double sum = 0.0, zk = 1.0;
-  for (int k = 0; k < horizon; ++k) {
-    sum += zk * x[k * stride];
-    zk *= z;
-  }
-  double prev = sum * gain;
-  x[0] = static_cast<float>(prev);
-  for (int k = 1; k < n; ++k) {
-    prev = gain * x[k * stride] + z * prev;
-    x[k * stride] = static_cast<float>(prev);
-  }
-  prev = (z / (z * z - 1.0)) * (prev + z * x[(n - 2) * stride]);
-  x[(n - 1) * stride] = static_cast<float>(prev);
-  for (int k = n - 2; k >= 0; --k) {
-    prev = z * (prev - x[k * stride]);
-    x[k * stride] = static_cast<float>(prev);
+// Cubic B-spline prefilter (one causal and one anti-causal recursion per axis, mirror
+// boundaries). The columns are filtered a whole row at a time, so that memory is read in order.
+constexpr float kSplinePole = -0.26794919f;  // sqrt(3) - 2
+constexpr float kSplineGain = (1.0f - kSplinePole) * (1.0f - 1.0f / kSplinePole);
+constexpr int kSplineHorizon = 16;  // |pole|^16 < 1e-9
+
+void splineRows(cv::Mat& m) {
+  const float z = kSplinePole;
+  for (int r = 0; r < m.rows; ++r) {
+    float* x = m.ptr<float>(r);
+    const int n = m.cols;
+    float sum = 0.0f, zk = 1.0f;
+    for (int k = 0; k < std::min(n, kSplineHorizon); ++k, zk *= z) sum += zk * x[k];
+    float prev = kSplineGain * sum;
+    x[0] = prev;
+    for (int k = 1; k < n; ++k) x[k] = prev = kSplineGain * x[k] + z * prev;
+    x[n - 1] = prev = (z / (z * z - 1.0f)) * (prev + z * x[n - 2]);
+    for (int k = n - 2; k >= 0; --k) x[k] = prev = z * (prev - x[k]);
   }
 }
 
-void splineCoefficients(const cv::Mat& src, cv::Mat& coef) {
+void splineColumns(cv::Mat& m, std::vector<float>& acc) {
+  const float z = kSplinePole;
+  const int n = m.rows, w = m.cols;
+  acc.assign(static_cast<std::size_t>(w), 0.0f);
+  float zk = 1.0f;
+  for (int k = 0; k < std::min(n, kSplineHorizon); ++k, zk *= z) {
+    const float* x = m.ptr<float>(k);
+    for (int c = 0; c < w; ++c) acc[static_cast<std::size_t>(c)] += zk * x[c];
+  }
+  float* x0 = m.ptr<float>(0);
+  for (int c = 0; c < w; ++c) x0[c] = kSplineGain * acc[static_cast<std::size_t>(c)];
+  for (int r = 1; r < n; ++r) {
+    const float* p = m.ptr<float>(r - 1);
+    float* x = m.ptr<float>(r);
+    for (int c = 0; c < w; ++c) x[c] = kSplineGain * x[c] + z * p[c];
+  }
+  {
+    const float* p = m.ptr<float>(n - 2);
+    float* x = m.ptr<float>(n - 1);
+    for (int c = 0; c < w; ++c) x[c] = (z / (z * z - 1.0f)) * (x[c] + z * p[c]);
+  }
+  for (int r = n - 2; r >= 0; --r) {
+    const float* p = m.ptr<float>(r + 1);
+    float* x = m.ptr<float>(r);
+    for (int c = 0; c < w; ++c) x[c] = z * (p[c] - x[c]);
+  }
+}
+
+void splineCoefficients(const cv::Mat& src, cv::Mat& coef, std::vector<float>& work) {
   src.copyTo(coef);
-  for (int r = 0; r < coef.rows; ++r) splinePrefilter(coef.ptr<float>(r), coef.cols, 1);
-  const int stride = static_cast<int>(coef.step1());
-  for (int c = 0; c < coef.cols; ++c) splinePrefilter(coef.ptr<float>(0) + c, coef.rows, stride);
+  splineRows(coef);
+  splineColumns(coef, work);
 }
 
 // Derivative of a homography's image point with respect to its input, at p.
@@ -145,17 +168,14 @@ Expected<KeyframeCorrelator> KeyframeCorrelator::create(const TopViewGeometry& g
 
 bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& top_to_ground,
                                      TemplatePlace place) {
+  template_rect_ = templateArea(place);
   const int tw = template_rect_.width, th = template_rect_.height;
-  const int margin_c = (geometry_.cols - tw) / 2;
-  const int margin_r = std::min(
-      (geometry_.rows - th) / 2,
-      std::max(kPatchMargin, static_cast<int>(std::ceil(params_.search_band_px)) + 3));
-  int r0 = (geometry_.rows - th) / 2;
-  if (place == TemplatePlace::Far) r0 = margin_r;
-  if (place == TemplatePlace::Near) r0 = geometry_.rows - th - margin_r;
-  template_rect_ = cv::Rect(margin_c, r0, tw, th);
   top(template_rect_).copyTo(template_);
+  cv::resize(template_(cv::Rect(0, 0, template_.cols & ~1, template_.rows & ~1)), template_half_,
+             cv::Size(template_.cols / 2, template_.rows / 2), 0, 0, cv::INTER_AREA);
   keyframe_to_ground_ = top_to_ground;
+  last_gain_ = 1.0;
+  last_offset_ = 0.0;
   keyframe_to_top_ = top_to_ground.inverse();
 
   // Pixels with a gradient above eps_G (paper), the strongest first up to the budget.
@@ -218,6 +238,34 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
   return true;
 }
 
+cv::Rect KeyframeCorrelator::searchArea(const Eigen::Matrix3d& top_to_ground,
+                                        const Eigen::Vector2d& predicted_shift_m, double along_px,
+                                        double across_px) const {
+  const cv::Rect& t = template_rect_;
+  const Eigen::Vector2d centre(t.x + 0.5 * (t.width - 1), t.y + 0.5 * (t.height - 1));
+  const Eigen::Vector2d predicted =
+      apply(top_to_ground.inverse(), apply(keyframe_to_ground_, centre) - predicted_shift_m) -
+      centre;
+  const int band_c = static_cast<int>(std::ceil(across_px));
+  const int band_r = static_cast<int>(std::ceil(along_px));
+  const int x0 = t.x + static_cast<int>(std::lround(predicted.x())) - band_c;
+  const int y0 = t.y + static_cast<int>(std::lround(predicted.y())) - band_r;
+  const cv::Rect search(x0, y0, t.width + 2 * band_c, t.height + 2 * band_r);
+  return search & cv::Rect(1, 1, geometry_.cols - 2, geometry_.rows - 2);
+}
+
+cv::Rect KeyframeCorrelator::templateArea(TemplatePlace place) const {
+  const int tw = template_rect_.width, th = template_rect_.height;
+  const int margin_c = (geometry_.cols - tw) / 2;
+  const int margin_r =
+      std::min((geometry_.rows - th) / 2,
+               std::max(kPatchMargin, static_cast<int>(std::ceil(params_.search_band_px)) + 3));
+  int r0 = (geometry_.rows - th) / 2;
+  if (place == TemplatePlace::Far) r0 = margin_r;
+  if (place == TemplatePlace::Near) r0 = geometry_.rows - th - margin_r;
+  return {margin_c, r0, tw, th};
+}
+
 bool KeyframeCorrelator::fits(const Eigen::Matrix3d& top_to_ground, const Eigen::Vector2d& shift_m,
                               double margin_px) const {
   if (!has_keyframe_) return false;
@@ -251,18 +299,17 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
 
   // --- Coarse: SSD of the normalised template (zero-mean, unit-variance: a brightness change
   // of the whole frame does not move the minimum) in a band around the prediction.
-  const Eigen::Vector2d predicted = apply(to_top, centre_ground - predicted_shift_m) - centre;
-  const int band_c = static_cast<int>(std::ceil(across_px));
-  const int band_r = static_cast<int>(std::ceil(along_px));
-  const int x0 = t.x + static_cast<int>(std::lround(predicted.x())) - band_c;
-  const int y0 = t.y + static_cast<int>(std::lround(predicted.y())) - band_r;
-  cv::Rect search(x0, y0, t.width + 2 * band_c, t.height + 2 * band_r);
-  const cv::Rect clipped = search & cv::Rect(1, 1, geometry_.cols - 2, geometry_.rows - 2);
+  const cv::Rect clipped = searchArea(top_to_ground, predicted_shift_m, along_px, across_px);
   if (clipped.width < t.width + 2 || clipped.height < t.height + 2) {
     m.reason = "template left the view";
     return m;
   }
-  cv::matchTemplate(top(clipped), template_, score_, cv::TM_CCOEFF_NORMED);
+  // The SSD runs at half resolution (2 x 2 averages; a quarter of the cost and the peak is
+  // still found to a fraction of a pixel); the refinement works at full resolution.
+  const cv::Rect even(clipped.x, clipped.y, clipped.width & ~1, clipped.height & ~1);
+  cv::resize(top(even), search_half_, cv::Size(even.width / 2, even.height / 2), 0, 0,
+             cv::INTER_AREA);
+  cv::matchTemplate(search_half_, template_half_, score_, cv::TM_CCOEFF_NORMED);
   cv::Point best_at;
   double best_rho = -2.0;
   for (int r = 0; r < score_.rows; ++r) {
@@ -279,8 +326,8 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
     const float* s = score_.ptr<float>(r);
     for (int c = 0; c < score_.cols; ++c) {
       if (s[c] <= second_rho) continue;
-      if (std::abs(c - best_at.x) <= kPeakExclusionPx &&
-          std::abs(r - best_at.y) <= kPeakExclusionPx)
+      if (std::abs(c - best_at.x) <= kPeakExclusionHalfPx &&
+          std::abs(r - best_at.y) <= kPeakExclusionHalfPx)
         continue;
       bool peak = true;
       for (int dr = -1; dr <= 1 && peak; ++dr)
@@ -311,20 +358,22 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
     m.reason = "match at the edge of the search band";
     return m;
   }
-  const Eigen::Vector2d offset(clipped.x + best_at.x - t.x, clipped.y + best_at.y - t.y);
-
-  // Sub-pixel start for the least-squares refinement: a parabola through the score peak.
-  Eigen::Vector2d start = offset;
-  if (refinement_ == Refinement::LucasKanade) {
-    auto vertex = [](double a, double b, double c) {
-      const double d = a - 2.0 * b + c;
-      return d < 0.0 ? std::clamp(0.5 * (a - c) / d, -0.5, 0.5) : 0.0;
-    };
-    const float* s = score_.ptr<float>(best_at.y);
-    start.x() += vertex(s[best_at.x - 1], s[best_at.x], s[best_at.x + 1]);
-    start.y() += vertex(score_.ptr<float>(best_at.y - 1)[best_at.x], s[best_at.x],
-                        score_.ptr<float>(best_at.y + 1)[best_at.x]);
-  }
+  // Half-resolution pixel k is the average of full-resolution pixels 2k and 2k + 1, for the
+  // search area and the template alike, so offsets scale by exactly two. A parabola through
+  // the score peak gives the start of the refinement; the paper's estimator starts from the
+  // nearest whole pixel.
+  auto vertex = [](double a, double b, double c) {
+    const double d = a - 2.0 * b + c;
+    return d < 0.0 ? std::clamp(0.5 * (a - c) / d, -0.5, 0.5) : 0.0;
+  };
+  const float* srow = score_.ptr<float>(best_at.y);
+  const Eigen::Vector2d peak(
+      best_at.x + vertex(srow[best_at.x - 1], srow[best_at.x], srow[best_at.x + 1]),
+      best_at.y + vertex(score_.ptr<float>(best_at.y - 1)[best_at.x], srow[best_at.x],
+                         score_.ptr<float>(best_at.y + 1)[best_at.x]));
+  Eigen::Vector2d start(clipped.x + 2.0 * peak.x() - t.x, clipped.y + 2.0 * peak.y() - t.y);
+  const Eigen::Vector2d offset(std::round(start.x()), std::round(start.y()));
+  if (refinement_ == Refinement::GradientAverage) start = offset;
   Eigen::Vector2d D = centre_ground - apply(top_to_ground, centre + start);
 
   // Samples stay two pixels inside the searched area (cubic interpolation's support).
@@ -338,7 +387,8 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
     return jacobianAt(to_top, centre_ground - D_now);
   };
 
-  double gain = 1.0, offset_dn = 0.0;
+  // Brightness changes slowly: start from this keyframe's last estimate.
+  double gain = last_gain_, offset_dn = last_offset_;
   int iterations = 0;
   double spread_x = 0.0, spread_y = 0.0;
   Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
@@ -391,7 +441,7 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   } else {
     // Gauss-Newton on the ground shift, the frame's gain and offset (Lucas-Kanade, forward
     // additive), sampling this frame by its interpolating cubic spline.
-    splineCoefficients(top(clipped), search_coef_);
+    splineCoefficients(top(clipped), search_coef_, spline_work_);
     const Eigen::Vector2d origin(clipped.x, clipped.y);
     Eigen::Matrix4d H = Eigen::Matrix4d::Zero();
     double sse = 0.0;
@@ -439,8 +489,10 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
       gain += step[2];
       offset_dn += step[3];
       iterations = it + 1;
-      if (step.head<2>().norm() < 1e-4 * geometry_.gsd_m) break;
+      if (step.head<2>().norm() < 2e-3 * geometry_.gsd_m) break;
     }
+    last_gain_ = gain;
+    last_offset_ = offset_dn;
     const double s2 = sse / std::max(1, used - 4);
     const Eigen::Matrix4d Hinv = H.inverse();
     cov = s2 * Hinv.topLeftCorner<2, 2>();

@@ -60,6 +60,13 @@ class KeyframeCorrelator {
                            const Eigen::Vector2d& predicted_shift_m, double along_px,
                            double across_px);
 
+  // The part of the top view that measure() reads with these arguments, and that
+  // setKeyframe() reads for a template at `place`: the odometer rectifies only these.
+  cv::Rect searchArea(const Eigen::Matrix3d& top_to_ground,
+                      const Eigen::Vector2d& predicted_shift_m, double along_px,
+                      double across_px) const;
+  cv::Rect templateArea(TemplatePlace place) const;
+
   // Would the template, moved by `shift_m` and widened by `margin_px`, still lie in the view?
   bool fits(const Eigen::Matrix3d& top_to_ground, const Eigen::Vector2d& shift_m,
             double margin_px) const;
@@ -77,6 +84,9 @@ class KeyframeCorrelator {
   Eigen::Matrix3d keyframe_to_ground_ = Eigen::Matrix3d::Identity();
   Eigen::Matrix3d keyframe_to_top_ = Eigen::Matrix3d::Identity();
   cv::Mat search_coef_;  // spline coefficients of the searched area
+  std::vector<float> spline_work_;
+  double last_gain_ = 1.0, last_offset_ = 0.0;
+  cv::Mat template_half_, search_half_;  // for the half-resolution SSD
   // The template pixels the refinement uses (gradient above eps_G, the strongest up to a fixed
   // budget), in raster order: ground point, value and gradient.
   std::vector<double> ground_x_, ground_y_;

@@ -72,8 +72,18 @@ Expected<Rectifier> Rectifier::create(const CameraModel& camera, const Rectified
 }
 
 void Rectifier::rectify(const cv::Mat& raw, cv::Mat& top) {
-  cv::remap(raw, scratch_, map_xy_, map_frac_, cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
-  scratch_.convertTo(top, CV_32F);
+  rectify(raw, top, cv::Rect(0, 0, geometry_.cols, geometry_.rows));
+}
+
+void Rectifier::rectify(const cv::Mat& raw, cv::Mat& top, const cv::Rect& area) {
+  top.create(geometry_.rows, geometry_.cols, CV_32FC1);
+  scratch_.create(geometry_.rows, geometry_.cols, raw.type());
+  const cv::Rect a = area & cv::Rect(0, 0, geometry_.cols, geometry_.rows);
+  if (a.empty()) return;
+  cv::Mat out = scratch_(a);
+  cv::remap(raw, out, map_xy_(a), map_frac_(a), cv::INTER_LINEAR, cv::BORDER_CONSTANT, 0);
+  cv::Mat dst = top(a);
+  out.convertTo(dst, CV_32F);
 }
 
 }  // namespace trainmouse::mouse

@@ -38,6 +38,8 @@ class Rectifier {
   // raw: CV_8UC1 or CV_16UC1 of the camera's size. top: CV_32FC1 (geometry rows x cols),
   // reallocated only when its size or type is wrong, so the steady state does not allocate.
   void rectify(const cv::Mat& raw, cv::Mat& top);
+  // Only the pixels of `area` (clipped to the view); the rest of `top` is left as it was.
+  void rectify(const cv::Mat& raw, cv::Mat& top, const cv::Rect& area);
 
  private:
   Rectifier() = default;

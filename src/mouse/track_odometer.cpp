@@ -78,15 +78,24 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   e.pose = pose_estimator_.estimate(image);
   if (!e.pose.valid) ++counters_.pose_failures;
   const std::int64_t t1 = nowNs();
-  rectifier_.rectify(image, top_);
-  const std::int64_t t2 = nowNs();
   const TopViewGeometry& g = rectifier_.geometry();
   const Eigen::Matrix3d Q = topViewToGround(g, rectifier_.camera().mount, e.pose.mount);
+  // Only what the correlator will read is rectified (the whole view on request).
+  std::int64_t rectify_ns = 0;
+  auto rectify = [&](const cv::Rect& area) {
+    const std::int64_t a = nowNs();
+    if (full_top_view_)
+      rectifier_.rectify(image, top_);
+    else
+      rectifier_.rectify(image, top_, area);
+    rectify_ns += nowNs() - a;
+  };
+  const cv::Rect whole(0, 0, g.cols, g.rows);
 
   auto finish = [&](std::int64_t t3) {
     e.time_pose_ns = t1 - t0;
-    e.time_rectify_ns = t2 - t1;
-    e.time_match_ns = t3 - t2;
+    e.time_rectify_ns = rectify_ns;
+    e.time_match_ns = t3 - t1 - rectify_ns;
     e.time_total_ns = t3 - t0;
     e.keyframe = keyframe_frame_;
     if (e.valid) ++counters_.valid_frames;
@@ -98,6 +107,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     last_frame_ = frame;
     last_t_ns_ = t_ns;
     keyframe_frame_ = frame;
+    rectify(whole);
     if (!correlator_.setKeyframe(top_, Q, TemplatePlace::Middle))
       e.status = "too little texture";
     else
@@ -121,6 +131,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     keyframe_s_ = last_s_;
     last_shift_.setZero();
     keyframe_frame_ = frame;
+    rectify(correlator_.templateArea(placeFor(last_v_)));
     e.keyframe_switched = correlator_.setKeyframe(top_, Q, placeFor(last_v_));
     if (e.keyframe_switched) ++counters_.keyframe_switches;
   }
@@ -130,10 +141,15 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   const double wide = params_.max_speed_mps * dt / g.gsd_m + params_.search_band_px;
   ShiftMeasurement m;
   if (correlator_.hasKeyframe()) {
-    if (!need_wide_search_) m = correlator_.measure(top_, Q, predicted, band, band);
+    if (!need_wide_search_) {
+      rectify(correlator_.searchArea(Q, predicted, band, band));
+      m = correlator_.measure(top_, Q, predicted, band, band);
+    }
     if (need_wide_search_ || (!m.ok && m.reason != "template left the view")) {
       ++counters_.wide_searches;
-      m = correlator_.measure(top_, Q, predicted, wide, 2.0 * params_.search_band_px);
+      const double across = 2.0 * params_.search_band_px;
+      rectify(correlator_.searchArea(Q, predicted, wide, across));
+      m = correlator_.measure(top_, Q, predicted, wide, across);
     }
   } else {
     m.reason = "too little texture";
@@ -211,6 +227,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     keyframe_var_s_ = e.var_s;
     last_shift_.setZero();
     keyframe_frame_ = frame;
+    rectify(correlator_.templateArea(placeFor(e.v_mps)));
     if (correlator_.setKeyframe(top_, Q, placeFor(e.v_mps))) {
       e.keyframe_switched = true;
       ++counters_.keyframe_switches;

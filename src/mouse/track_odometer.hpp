@@ -59,7 +59,10 @@ class TrackOdometer {
 
   const OdometryCounters& counters() const { return counters_; }
   const TopViewGeometry& geometry() const { return rectifier_.geometry(); }
-  const cv::Mat& topView() const { return top_; }  // of the last processed frame
+  // The top view of the last frame. Only the parts the correlator reads are rectified, unless
+  // keepFullTopView(true) (for tools and baselines that need the whole view; costs time).
+  const cv::Mat& topView() const { return top_; }
+  void keepFullTopView(bool full) { full_top_view_ = full; }
 
  private:
   TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator, TrackPoseEstimator pose,
@@ -83,6 +86,7 @@ class TrackOdometer {
   double standstill_s_ = 0.0;
   int still_frames_ = 0;
   bool need_wide_search_ = true;
+  bool full_top_view_ = false;
 };
 
 Refinement refinementFromConfig(const MouseParams& params);

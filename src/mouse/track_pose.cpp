@@ -16,6 +16,7 @@ namespace {
 // image line gives a direction, not a depth), so roll stays at the calibrated mount: the body
 // rolls little over its own rails.
 constexpr int kParams = 6;
+constexpr int kPolylinePoints = 48;
 using Params = Eigen::Matrix<double, kParams, 1>;
 using Normal = Eigen::Matrix<double, kParams, kParams>;
 
@@ -88,6 +89,7 @@ TrackPoseEstimator::TrackPoseEstimator(const CameraModel& camera, const TopViewG
   const int first = std::max(2, static_cast<int>(std::ceil(v_far)));
   for (int v = first; v <= camera.height - 3; v += std::max(1, params.row_step)) rows_.push_back(v);
   const std::size_t n = 4 * rows_.size() + 8;
+  polyline_.reserve(kPolylinePoints);
   samples_.reserve(n);
   residuals_.reserve(n);
   sorted_.reserve(n);
@@ -110,34 +112,28 @@ bool TrackPoseEstimator::findEdges(const cv::Mat& raw, const TrackPose& prior, d
   const double half_gauge = 0.5 * params_.gauge_m;
   const double min_contrast = std::ldexp(3.0, camera_.bit_depth - 8);  // DN per pixel
   const int w = static_cast<int>(std::ceil(window));
-  for (const int v : rows_) {
-    for (const int edge : {0, 1, 2, 3}) {
-      const int side = edge < 2 ? +1 : -1;
-      const bool outer = edge == 0 || edge == 3;
-      // The ground point of this rail edge that projects onto row v (Newton on x).
-      double x = region_.ahead_max_m;
-      bool found = false;
-      Eigen::Vector2d px;
-      for (int it = 0; it < 8; ++it) {
-        auto project = [&](double xx) {
-          const Eigen::Vector3d P(
-              xx, railEdgeY(side, outer, half_gauge, prior.head_width_m, prior.curvature_1pm, xx),
-              0.0);
-          const Eigen::Vector3d pc = R.transpose() * (P - C);
-          return pc.z() > 1e-3 ? projectToPixel(camera_, pc) : Eigen::Vector2d(-1e9, -1e9);
-        };
-        px = project(x);
-        const Eigen::Vector2d px2 = project(x + 1e-3);
-        const double dvdx = (px2.y() - px.y()) / 1e-3;
-        if (px.y() < -1e8 || !(std::abs(dvdx) > 1e-9)) break;
-        const double step = (px.y() - v) / dvdx;
-        x = std::clamp(x - step, 0.5, 200.0);
-        if (std::abs(px.y() - v) < 0.05) {
-          found = true;
-          break;
-        }
-      }
-      if (!found) continue;
+  for (const int edge : {0, 1, 2, 3}) {
+    const int side = edge < 2 ? +1 : -1;
+    const bool outer = edge == 0 || edge == 3;
+    // The edge's image as a polyline (near to far, rows falling), read off per sampled row.
+    polyline_.clear();
+    for (int k = 0; k < kPolylinePoints; ++k) {
+      const double x = 1.0 * std::pow((params_.far_m + 10.0) / 1.0,
+                                      static_cast<double>(k) / (kPolylinePoints - 1));
+      const Eigen::Vector3d P(
+          x, railEdgeY(side, outer, half_gauge, prior.head_width_m, prior.curvature_1pm, x), 0.0);
+      const Eigen::Vector3d pc = R.transpose() * (P - C);
+      if (pc.z() > 1e-3) polyline_.push_back(projectToPixel(camera_, pc));
+    }
+    std::size_t seg = 0;
+    for (auto row = rows_.rbegin(); row != rows_.rend(); ++row) {  // bottom up: x grows
+      const int v = *row;
+      while (seg + 1 < polyline_.size() && polyline_[seg + 1].y() > v) ++seg;
+      if (seg + 1 >= polyline_.size() || polyline_[seg].y() < v) continue;
+      const Eigen::Vector2d& a = polyline_[seg];
+      const Eigen::Vector2d& b = polyline_[seg + 1];
+      const double f = (a.y() - v) / (a.y() - b.y());
+      const Eigen::Vector2d px = a + f * (b - a);
       const int u0 = static_cast<int>(std::lround(px.x()));
       const int lo = std::max(2, u0 - w), hi = std::min(camera_.width - 3, u0 + w);
       if (hi - lo < 4) continue;
@@ -245,7 +241,7 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
     }
   };
 
-  const std::array<int, 3> rounds{3, 3, 2};
+  const std::array<int, 3> rounds{2, 2, 1};
   double rms = 0.0;
   int used = 0;
   Normal A_last = Normal::Identity();

@@ -52,7 +52,8 @@ class TrackPoseEstimator {
   CameraModel camera_;
   TopViewGeometry region_;
   TrackPoseParams params_;
-  std::vector<int> rows_;  // image rows sampled
+  std::vector<int> rows_;                  // image rows sampled
+  std::vector<Eigen::Vector2d> polyline_;  // one rail edge's predicted image
   std::vector<EdgeSample> samples_;
   // Work buffers, kept between frames so that the steady state does not allocate.
   std::vector<double> residuals_, sorted_, r0_, r1_;

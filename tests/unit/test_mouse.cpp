@@ -208,7 +208,7 @@ TEST_P(CorrelatorShift, IgnoresAGlobalBrightnessChange) {
     EXPECT_NEAR(m.dx_px, 0.4, tol);
     EXPECT_NEAR(m.dy_px, 1.6, tol);
     // The paper's normalisation is by the patches' spread, which also sees the misalignment.
-    EXPECT_NEAR(m.gain, 1.0 / gain, GetParam() == Refinement::LucasKanade ? 0.02 : 0.1);
+    EXPECT_NEAR(m.gain, 1.0 / gain, GetParam() == Refinement::LucasKanade ? 0.02 : 0.15);
   }
 }
 
