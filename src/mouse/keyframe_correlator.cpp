@@ -254,6 +254,11 @@ cv::Rect KeyframeCorrelator::searchArea(const Eigen::Matrix3d& top_to_ground,
   return search & cv::Rect(1, 1, geometry_.cols - 2, geometry_.rows - 2);
 }
 
+Eigen::Vector2d KeyframeCorrelator::templateCentreGround() const {
+  const cv::Rect& t = template_rect_;
+  return apply(keyframe_to_ground_, {t.x + 0.5 * (t.width - 1), t.y + 0.5 * (t.height - 1)});
+}
+
 cv::Rect KeyframeCorrelator::templateArea(TemplatePlace place) const {
   const int tw = template_rect_.width, th = template_rect_.height;
   const int margin_c = (geometry_.cols - tw) / 2;

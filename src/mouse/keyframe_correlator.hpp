@@ -72,6 +72,8 @@ class KeyframeCorrelator {
             double margin_px) const;
 
   Refinement refinement() const { return refinement_; }
+  // The template's centre on the ground, in the keyframe's vehicle frame, m.
+  Eigen::Vector2d templateCentreGround() const;
 
  private:
   KeyframeCorrelator() = default;

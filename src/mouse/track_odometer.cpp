@@ -21,6 +21,14 @@ std::int64_t nowNs() {
       .count();
 }
 
+// Variance of the along-track position of a ground point d metres ahead from the pose's:
+// x = L cot(angle below the horizon), so dx/dpitch = -(d^2 + L^2) / L and dx/dL = d / L.
+double poseVariance(const TrackPose& p, double d) {
+  const double L = p.mount.height_m;
+  const double jp = -(d * d + L * L) / L, jh = d / L;
+  return jp * jp * p.pitch_var + jh * jh * p.height_var + 2.0 * jp * jh * p.pitch_height_cov;
+}
+
 TemplatePlace placeFor(double v_mps) {
   if (v_mps > kSlow_mps) return TemplatePlace::Far;
   if (v_mps < -kSlow_mps) return TemplatePlace::Near;
@@ -162,7 +170,10 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   double var_shift = 0.0;
   if (m.ok) {
     s_measured = keyframe_s_ + m.shift_m.x();
-    var_shift = m.cov_m2(0, 0);
+    // The shift's variance: the correlation's own, plus the rail pose's uncertainty moving
+    // the view of this frame and of the keyframe (independent fits).
+    var_shift = m.cov_m2(0, 0) +
+                2.0 * poseVariance(e.pose, correlator_.templateCentreGround().x());
     last_lat_v_ = (m.shift_m.y() - last_shift_.y()) / dt;
     last_shift_ = m.shift_m;
     e.dx_px = m.dx_px;

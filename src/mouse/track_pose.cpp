@@ -286,7 +286,11 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
   pose.valid = p.allFinite() && used >= params_.min_points && rms <= 1.0 && std::abs(p[0]) < 0.1 &&
                std::abs(p[1]) < 0.1 && std::abs(p[2]) < 0.5 && std::abs(p[3]) < 0.5 &&
                std::abs(p[4]) < 0.02 && p[5] > 0.02 && p[5] < 0.2;
-  (void)A_last;
+  // Covariance of pitch and height from the fit, with the residual scale of the edge points.
+  const Normal cov = A_last.ldlt().solve(Normal::Identity()) * (rms * rms);
+  pose.pitch_var = cov(0, 0);
+  pose.height_var = cov(2, 2);
+  pose.pitch_height_cov = cov(0, 2);
   return pose;
 }
 

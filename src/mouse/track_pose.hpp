@@ -18,6 +18,9 @@ struct TrackPose {
   double curvature_1pm = 0.0;  // track curvature ahead, 1/m, positive to the left
   double head_width_m = 0.07;  // rail head width, fitted (UIC 60: 0.072)
   double rms_px = 0.0;         // rms distance of the edge points from the fitted rails
+  // Variances of the fitted pitch (rad^2) and height (m^2), and their covariance; the edge
+  // points are taken as independent, so these are lower bounds.
+  double pitch_var = 0.0, height_var = 0.0, pitch_height_cov = 0.0;
   int edge_points = 0;         // edge points used
   bool valid = false;          // false: too few rail edges found; the nominal mount is kept
 };
