@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The demo: renders a short cut of the default scenario with the simulator, validates it and
-# prints its summary, then checks its geometry with the independent checker when it is there.
+# prints its summary, checks its geometry with the independent checker when it is there, then
+# replays it through the Train Mouse odometer (CSV, summary against the ground truth, plot).
 # Installs what is missing and builds first. Usage: scripts/demo.sh [SCENARIO] [SECONDS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scenario=${1:-cruise-80}
-seconds=${2:-1}
+seconds=${2:-5}
 
 scripts/install-deps.sh
 cmake --preset release >/dev/null
@@ -22,4 +23,13 @@ checker=../shared/tools/check-sequence-geometry
 if [ -x "$checker" ] && [ -x /usr/bin/python3 ]; then
   echo "== independent geometry check ($checker; it assumes a rigid mount, the render has body bounce and pitch)"
   /usr/bin/python3 "$checker" "$out" --pairs 8 | tail -n 1
+fi
+echo "== replaying $out through the odometer into $out/replay.csv"
+threads=$(nproc); [ "$threads" -le 64 ] || threads=64
+"$bin" --config config/trainmouse.yaml replay "$out" --output "$out/replay.csv" --threads "$threads"
+if [ -x /usr/bin/python3 ] && /usr/bin/python3 -c 'import matplotlib, numpy' 2>/dev/null; then
+  echo "== plotting"
+  /usr/bin/python3 scripts/plot_replay.py "$out/replay.csv" "$out" --png "$out/replay.png"
+else
+  echo "== no plot: /usr/bin/python3 with numpy and matplotlib not found (apt-get install python3-matplotlib)"
 fi

@@ -16,7 +16,7 @@ packages=(
   # tests and benchmarks
   libgtest-dev libgmock-dev googletest libbenchmark-dev
   # independent checkers (Debian's /usr/bin/python3)
-  python3-numpy python3-opencv python3-yaml python3-canmatrix
+  python3-numpy python3-opencv python3-yaml python3-canmatrix python3-matplotlib
 )
 
 missing=()

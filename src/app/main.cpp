@@ -8,6 +8,7 @@
 #include <optional>
 #include <string>
 
+#include "app/replay.hpp"
 #include "camera/sim/simulator.hpp"
 #include "core/config.hpp"
 #include "core/logging.hpp"
@@ -116,6 +117,12 @@ int runValidate(const GlobalOptions& g, const std::string& dir) {
   return kExitOk;
 }
 
+int runReplay(const GlobalOptions& g, const app::ReplayOptions& o) {
+  auto cfg = loadConfigAndLogging(g);
+  if (!cfg) return kExitBadInput;
+  return app::runReplay(*cfg, o);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -150,6 +157,17 @@ int main(int argc, char** argv) {
       app.add_subcommand("validate", "check a sequence directory and print its summary");
   validate->add_option("SEQ", validate_dir, "sequence directory")->required();
 
+  trainmouse::app::ReplayOptions ro;
+  auto* replay = app.add_subcommand(
+      "replay", "run the odometer over a sequence, write a CSV row per frame and a summary");
+  replay->add_option("SEQ", ro.sequence, "sequence directory")->required();
+  replay->add_option("-o,--output", ro.output, "output CSV file (FORMATS.md section 2)")
+      ->required();
+  replay->add_option("--threads", ro.threads, "OpenCV threads; above 1 also decodes frames ahead")
+      ->check(CLI::Range(1, 64))
+      ->capture_default_str();
+  replay->add_flag("-q,--quiet", ro.quiet, "no progress line");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -157,5 +175,6 @@ int main(int argc, char** argv) {
   }
   if (*simulate) return runSimulate(g, so);
   if (*validate) return runValidate(g, validate_dir);
+  if (*replay) return runReplay(g, ro);
   return kExitBadInput;
 }

@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <limits>
 
 namespace trainmouse::mouse {
 
@@ -122,6 +123,9 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
       e.status = "first frame";
     e.keyframe_switched = true;
     need_wide_search_ = true;
+    // One frame gives a position but no speed yet: unknown, not zero.
+    e.v_mps = std::numeric_limits<double>::quiet_NaN();
+    e.var_v = std::numeric_limits<double>::quiet_NaN();
     return finish(nowNs());
   }
 

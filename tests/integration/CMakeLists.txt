@@ -14,3 +14,8 @@ add_test(NAME sequence_geometry_check
           ${PROJECT_SOURCE_DIR})
 set_tests_properties(sequence_geometry_check PROPERTIES LABELS integration TIMEOUT 600
   SKIP_RETURN_CODE 77)
+
+add_test(NAME cli_replay
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_replay.sh $<TARGET_FILE:trainmouse>
+          ${PROJECT_SOURCE_DIR})
+set_tests_properties(cli_replay PROPERTIES LABELS integration TIMEOUT 900)

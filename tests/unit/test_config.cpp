@@ -403,7 +403,7 @@ TEST(ConfigError, RectifiedRegionOutsideTheImage) {
 
 TEST(ConfigError, RectifiedRegionTooWide) {
   const std::string msg = errorOf(kMinimal + "rectified:\n  lateral_half_width_m: 5\n");
-  EXPECT_EQ(msg.rfind("test.yaml:10: rectified: corner (4 m ahead, 5 m left) is outside the "
+  EXPECT_EQ(msg.rfind("test.yaml:10: rectified: corner (3.5 m ahead, 5 m left) is outside the "
                       "track camera's image (pixel -",
                       0),
             0u)
@@ -423,7 +423,7 @@ TEST(ConfigError, RectifiedRegionBehindTheCamera) {
       yaw_rad: 3.1
 )");
   // No rectified section: the message has no line, the region is the default one.
-  EXPECT_EQ(msg.rfind("test.yaml: rectified: corner (4 m ahead, 1.5 m left) is behind the track "
+  EXPECT_EQ(msg.rfind("test.yaml: rectified: corner (3.5 m ahead, 1.5 m left) is behind the track "
                       "camera",
                       0),
             0u)
@@ -435,7 +435,7 @@ TEST(ConfigError, AheadMaxNotBeyondAheadMin) {
             "test.yaml:12: rectified.ahead_max_m: must be > rectified.ahead_min_m (8), got 6");
   // Also when the maximum is the default.
   EXPECT_EQ(errorOf(kMinimal + "rectified:\n  ahead_min_m: 20\n"),
-            "test.yaml:11: rectified.ahead_max_m: must be > rectified.ahead_min_m (20), got 14");
+            "test.yaml:11: rectified.ahead_max_m: must be > rectified.ahead_min_m (20), got 9.5");
 }
 
 TEST(ConfigError, TemplateWiderThanRegion) {

@@ -213,7 +213,11 @@ TEST_P(CorrelatorShift, IgnoresAGlobalBrightnessChange) {
 }
 
 INSTANTIATE_TEST_SUITE_P(BothEstimators, CorrelatorShift,
-                         ::testing::Values(Refinement::LucasKanade, Refinement::GradientAverage));
+                         ::testing::Values(Refinement::LucasKanade, Refinement::GradientAverage),
+                         [](const ::testing::TestParamInfo<Refinement>& p) {
+                           return p.param == Refinement::LucasKanade ? "LucasKanade"
+                                                                     : "PaperGradientAverage";
+                         });
 
 TEST(KeyframeCorrelator, PeriodicTextureIsReportedAmbiguousNotPicked) {
   const TopViewGeometry g = squareGeometry(300, 200);

@@ -1,0 +1,495 @@
+#include "app/replay.hpp"
+
+#include <fmt/format.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstdio>
+#include <cstring>
+#include <deque>
+#include <limits>
+#include <mutex>
+#include <opencv2/core/utility.hpp>
+#include <span>
+#include <stop_token>
+#include <thread>
+#include <utility>
+
+#include "core/logging.hpp"
+#include "core/text.hpp"
+
+namespace trainmouse::app {
+
+namespace {
+
+constexpr int kExitOk = 0;
+constexpr int kExitFailed = 1;
+constexpr int kExitBadInput = 2;
+
+constexpr double kRelativeTolerance = 1e-9;
+constexpr double kErrorRatioOffsetM = 20.0;  // max |e| / (d + 20 m)
+
+bool sameReal(double a, double b) {
+  return a == b || std::abs(a - b) <= kRelativeTolerance * std::max(std::abs(a), std::abs(b));
+}
+
+std::string formatArray(std::span<const double> v) {
+  std::string out = "[";
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    if (i) out += ", ";
+    out += formatNumber(v[i]);
+  }
+  return out + "]";
+}
+
+// ---------------------------------------------------------------------------------------------
+// PNG decoding ahead of the processing loop (--threads > 1): one producer, bounded queue. The
+// frames still come out strictly in order, so the output does not depend on it.
+class FramePrefetcher {
+ public:
+  FramePrefetcher(const SequenceReader& reader, std::size_t depth)
+      : reader_(reader), depth_(depth), thread_([this](std::stop_token st) { run(st); }) {}
+  FramePrefetcher(const FramePrefetcher&) = delete;
+  FramePrefetcher& operator=(const FramePrefetcher&) = delete;
+
+  // The next frame in order (or the error that stopped the producer). Call at most once per
+  // frame, and not again after an error.
+  Expected<cv::Mat> next() {
+    std::unique_lock lock(mutex_);
+    ready_.wait(lock, [&] { return !queue_.empty(); });
+    Expected<cv::Mat> item = std::move(queue_.front());
+    queue_.pop_front();
+    lock.unlock();
+    space_.notify_one();
+    return item;
+  }
+
+ private:
+  void run(std::stop_token stop) {
+    const std::size_t n = reader_.frames(SequenceCamera::Track).size();
+    for (std::size_t i = 0; i < n; ++i) {
+      Expected<cv::Mat> image = reader_.readFrame(SequenceCamera::Track, i);
+      const bool ok = image.has_value();
+      {
+        std::unique_lock lock(mutex_);
+        if (!space_.wait(lock, stop, [&] { return queue_.size() < depth_; })) return;
+        queue_.push_back(std::move(image));
+      }
+      ready_.notify_one();
+      if (!ok) return;
+    }
+  }
+
+  const SequenceReader& reader_;
+  const std::size_t depth_;
+  std::mutex mutex_;
+  std::condition_variable_any space_;  // waits with the jthread's stop token
+  std::condition_variable ready_;
+  std::deque<Expected<cv::Mat>> queue_;
+  std::jthread thread_;  // last: starts after, and is joined before, everything above
+};
+
+// ---------------------------------------------------------------------------------------------
+// Buffered CSV output with every write checked (a full disk is an error, not a short file).
+class CsvFile {
+ public:
+  CsvFile() = default;
+  CsvFile(const CsvFile&) = delete;
+  CsvFile& operator=(const CsvFile&) = delete;
+  ~CsvFile() {
+    if (file_) std::fclose(file_);
+  }
+
+  Expected<void> open(const std::filesystem::path& path) {
+    path_ = path.string();
+    file_ = std::fopen(path_.c_str(), "wb");
+    if (!file_) return fail(fmt::format("{}: cannot be created: {}", path_, std::strerror(errno)));
+    buffer_.resize(1 << 20);
+    std::setvbuf(file_, buffer_.data(), _IOFBF, buffer_.size());
+    return {};
+  }
+
+  Expected<void> writeLine(const std::string& line) {
+    if (std::fwrite(line.data(), 1, line.size(), file_) != line.size() ||
+        std::fputc('\n', file_) == EOF)
+      return writeError();
+    return {};
+  }
+
+  Expected<void> close() {
+    std::FILE* f = std::exchange(file_, nullptr);
+    const bool flushed = std::fflush(f) == 0 && !std::ferror(f);
+    const int err = errno;
+    const bool closed = std::fclose(f) == 0;
+    if (!flushed || !closed)
+      return fail(fmt::format("{}: write failed: {}", path_, std::strerror(flushed ? errno : err)));
+    return {};
+  }
+
+ private:
+  Expected<void> writeError() const {
+    return fail(fmt::format("{}: write failed: {}", path_, std::strerror(errno)));
+  }
+
+  std::string path_;
+  std::FILE* file_ = nullptr;
+  std::vector<char> buffer_;
+};
+
+// A status text as one CSV field (the formats never quote).
+std::string csvField(std::string_view text) {
+  std::string out(text);
+  for (char& c : out)
+    if (c == ',' || c == '\n' || c == '\r' || c == '"') c = ';';
+  return out;
+}
+
+double medianOf(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
+  std::nth_element(v.begin(), mid, v.end());
+  return *mid;
+}
+
+// Nearest-rank percentile of a sorted vector, p in (0, 100].
+double percentileOfSorted(const std::vector<double>& sorted, double p) {
+  if (sorted.empty()) return 0.0;
+  const auto rank = static_cast<std::size_t>(std::ceil(p / 100.0 * sorted.size()));
+  return sorted[std::clamp<std::size_t>(rank, 1, sorted.size()) - 1];
+}
+
+std::string signedNumber(double v, int decimals) {
+  if (std::isnan(v)) return "n/a";
+  return fmt::format("{:+.{}f}", v, decimals);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+
+std::vector<std::string> calibrationMismatches(const SequenceInfo& sequence,
+                                               const std::string& sequence_file,
+                                               const Config& config) {
+  std::vector<std::string> out;
+  auto report = [&](std::string_view key, const std::string& seq_value,
+                    const std::string& cfg_value) {
+    out.push_back(fmt::format(
+        "{}: {} = {} does not match {} {} = {} (the replay needs the calibration the sequence was "
+        "recorded with)",
+        sequence_file, key, seq_value, config.source_file, key, cfg_value));
+  };
+  auto integer = [&](std::string_view key, int s, int c) {
+    if (s != c) report(key, std::to_string(s), std::to_string(c));
+  };
+  auto real = [&](std::string_view key, double s, double c) {
+    if (!sameReal(s, c)) report(key, formatNumber(s), formatNumber(c));
+  };
+  auto array = [&](std::string_view key, std::span<const double> s, std::span<const double> c) {
+    bool same = s.size() == c.size();
+    for (std::size_t i = 0; same && i < s.size(); ++i) same = sameReal(s[i], c[i]);
+    if (!same) report(key, formatArray(s), formatArray(c));
+  };
+
+  real("track_gauge_m", sequence.track_gauge_m, config.track_gauge_m);
+  const CameraModel& s = sequence.track;
+  const CameraModel& c = config.track.model;
+  integer("cameras.track.width", s.width, c.width);
+  integer("cameras.track.height", s.height, c.height);
+  integer("cameras.track.bit_depth", s.bit_depth, c.bit_depth);
+  array("cameras.track.K", s.K, c.K);
+  array("cameras.track.distortion", s.distortion, c.distortion);
+  real("cameras.track.mount.x_m", s.mount.x_m, c.mount.x_m);
+  real("cameras.track.mount.y_m", s.mount.y_m, c.mount.y_m);
+  real("cameras.track.mount.height_m", s.mount.height_m, c.mount.height_m);
+  real("cameras.track.mount.pitch_rad", s.mount.pitch_rad, c.mount.pitch_rad);
+  real("cameras.track.mount.roll_rad", s.mount.roll_rad, c.mount.roll_rad);
+  real("cameras.track.mount.yaw_rad", s.mount.yaw_rad, c.mount.yaw_rad);
+  return out;
+}
+
+std::string replayCsvHeader() {
+  return "t_ns,s_m,v_mps,heading_rad,yaw_rate_rps,var_s,var_v,var_heading,valid,standstill,"
+         "mouse_dx_px,mouse_dy_px,sigma_z,frame,status,keyframe,keyframe_switched,gain,match_ratio,"
+         "pitch_rad,height_m,lateral_m,curvature_1pm,rail_rms_px,rail_points";
+}
+
+std::string replayCsvRow(const mouse::OdometryEstimate& e) {
+  // Heading and yaw rate are not estimated yet: NaN (unknown), printed "nan".
+  const std::string unknown = formatNumber(std::numeric_limits<double>::quiet_NaN());
+  return fmt::format("{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                     e.t_ns, formatNumber(e.s_m), formatNumber(e.v_mps), unknown, unknown,
+                     formatNumber(e.var_s), formatNumber(e.var_v), unknown, e.valid ? 1 : 0,
+                     e.standstill ? 1 : 0, formatNumber(e.dx_px), formatNumber(e.dy_px),
+                     formatNumber(e.sigma_z), e.frame, csvField(e.status), e.keyframe,
+                     e.keyframe_switched ? 1 : 0, formatNumber(e.gain), formatNumber(e.match_ratio),
+                     formatNumber(e.pose.mount.pitch_rad), formatNumber(e.pose.mount.height_m),
+                     formatNumber(e.pose.mount.y_m), formatNumber(e.pose.curvature_1pm),
+                     formatNumber(e.pose.rms_px), e.pose.edge_points);
+}
+
+ReplayFrame replayFrame(const mouse::OdometryEstimate& e) {
+  ReplayFrame f;
+  f.frame = e.frame;
+  f.t_ns = e.t_ns;
+  f.s_m = e.s_m;
+  f.v_mps = e.v_mps;
+  f.valid = e.valid;
+  f.standstill = e.standstill;
+  f.pose_valid = e.pose.valid;
+  f.pitch_rad = e.pose.mount.pitch_rad;
+  f.height_m = e.pose.mount.height_m;
+  f.time_total_ns = e.time_total_ns;
+  f.time_pose_ns = e.time_pose_ns;
+  f.time_rectify_ns = e.time_rectify_ns;
+  f.time_match_ns = e.time_match_ns;
+  return f;
+}
+
+ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in_sequence,
+                              const std::vector<ReplayFrame>& frames,
+                              const mouse::OdometryCounters& counters,
+                              const std::optional<GroundTruth>& truth, const Mount& config_mount) {
+  ReplaySummary s;
+  s.sequence = sequence;
+  s.frames_in_sequence = frames_in_sequence;
+  s.frames_processed = frames.size();
+  s.complete = frames.size() == frames_in_sequence;
+  s.counters = counters;
+  for (const auto& f : frames) {
+    s.valid_frames += f.valid ? 1 : 0;
+    s.standstill_frames += f.standstill ? 1 : 0;
+  }
+  s.valid_percent = frames.empty() ? 0.0 : 100.0 * s.valid_frames / frames.size();
+
+  // Frame times.
+  if (!frames.empty()) {
+    std::vector<double> total, pose, rectify, match;
+    for (const auto& f : frames) {
+      total.push_back(f.time_total_ns * 1e-6);
+      pose.push_back(f.time_pose_ns * 1e-6);
+      rectify.push_back(f.time_rectify_ns * 1e-6);
+      match.push_back(f.time_match_ns * 1e-6);
+    }
+    std::sort(total.begin(), total.end());
+    s.time_median_ms = total[total.size() / 2];
+    s.time_p99_ms = percentileOfSorted(total, 99.0);
+    s.time_max_ms = total.back();
+    s.pose_median_ms = medianOf(std::move(pose));
+    s.rectify_median_ms = medianOf(std::move(rectify));
+    s.match_median_ms = medianOf(std::move(match));
+  }
+
+  if (!truth || truth->rows.empty() || frames.empty()) return s;
+  const auto& rows = truth->rows;
+  auto rowAt = [&](std::int64_t t_ns) -> const GroundTruthRow* {
+    const auto it =
+        std::lower_bound(rows.begin(), rows.end(), t_ns,
+                         [](const GroundTruthRow& r, std::int64_t t) { return r.t_ns < t; });
+    return it != rows.end() && it->t_ns == t_ns ? &*it : nullptr;
+  };
+  const GroundTruthRow* first = rowAt(frames.front().t_ns);
+  if (!first) return s;  // the distance is defined from the first processed frame
+  s.has_truth = true;
+
+  auto column = [&](std::string_view name) -> std::optional<std::size_t> {
+    const auto& cols = truth->extra_columns;
+    const auto it = std::find(cols.begin(), cols.end(), name);
+    if (it == cols.end()) return std::nullopt;
+    return static_cast<std::size_t>(it - cols.begin());
+  };
+  const auto pitch_col = column("body_pitch_rad");
+  const auto bounce_col = column("bounce_m");
+  s.has_suspension_truth = pitch_col && bounce_col;
+
+  double speed_sq = 0.0, pitch_sq = 0.0, height_sq = 0.0;
+  const GroundTruthRow* previous_row = nullptr;
+  const ReplayFrame* previous_frame = nullptr;
+  for (const auto& f : frames) {
+    const GroundTruthRow* row = rowAt(f.t_ns);
+    if (!row) {
+      previous_row = nullptr;
+      continue;
+    }
+    ++s.truth_frames;
+    const double d = row->s_m - first->s_m;
+    const double e = f.s_m - d;
+    s.distance_m = d;
+    s.final_error_m = e;
+    const double ratio = 100.0 * std::abs(e) / (std::abs(d) + kErrorRatioOffsetM);
+    if (ratio > s.max_error_ratio_percent) {
+      s.max_error_ratio_percent = ratio;
+      s.max_error_ratio_at_m = d;
+    }
+    if (f.valid) {  // an invalid frame has no speed to compare (e.g. the first frame)
+      ++s.speed_frames;
+      const double dv_kmh = (f.v_mps - row->v_mps) * 3.6;
+      speed_sq += dv_kmh * dv_kmh;
+      s.speed_max_error_kmh = std::max(s.speed_max_error_kmh, std::abs(dv_kmh));
+    }
+    if (s.has_suspension_truth && f.pose_valid) {
+      ++s.pose_frames;
+      const double dp = f.pitch_rad - (config_mount.pitch_rad + row->extra[*pitch_col]);
+      const double dh = f.height_m - (config_mount.height_m + row->extra[*bounce_col]);
+      pitch_sq += dp * dp;
+      height_sq += dh * dh;
+    }
+    if (row->v_mps == 0.0) {
+      ++s.truth_rest_frames;
+      if (previous_row && previous_row->v_mps == 0.0)
+        s.rest_distance_m += std::abs(f.s_m - previous_frame->s_m);
+    }
+    previous_row = row;
+    previous_frame = &f;
+  }
+  s.final_error_percent = s.distance_m != 0.0 ? 100.0 * s.final_error_m / s.distance_m
+                                              : std::numeric_limits<double>::quiet_NaN();
+  if (s.speed_frames > 0) s.speed_rms_error_kmh = std::sqrt(speed_sq / s.speed_frames);
+  if (s.pose_frames > 0) {
+    s.pitch_rms_error_mrad = 1e3 * std::sqrt(pitch_sq / s.pose_frames);
+    s.height_rms_error_mm = 1e3 * std::sqrt(height_sq / s.pose_frames);
+  }
+  return s;
+}
+
+std::string formatReplaySummary(const ReplaySummary& s) {
+  std::string out;
+  out += fmt::format("sequence: {}\n", s.sequence);
+  out += fmt::format("frames processed: {} of {}{}\n", s.frames_processed, s.frames_in_sequence,
+                     s.complete ? "" : " (stopped at an error)");
+  out += fmt::format("valid frames: {} ({:.1f} %)\n", s.valid_frames, s.valid_percent);
+  out += fmt::format("standstill frames: {}\n", s.standstill_frames);
+  out += fmt::format(
+      "keyframe switches: {}\nwide searches: {}\nambiguous matches: {}\nrail-pose failures: {}\n"
+      "frame gaps: {}\n",
+      s.counters.keyframe_switches, s.counters.wide_searches, s.counters.ambiguous,
+      s.counters.pose_failures, s.counters.gaps);
+  if (!s.has_truth) {
+    out += "ground truth: none\n";
+  } else {
+    out += fmt::format("ground truth: {} frames\n", s.truth_frames);
+    out += fmt::format("  distance travelled: {:.3f} m\n", s.distance_m);
+    out += fmt::format("  final distance error: {} m ({} % of distance)\n",
+                       signedNumber(s.final_error_m, 4), signedNumber(s.final_error_percent, 4));
+    out += fmt::format("  max |error| / (distance + 20 m): {:.4f} % (at {:.1f} m)\n",
+                       s.max_error_ratio_percent, s.max_error_ratio_at_m);
+    if (s.speed_frames > 0)
+      out += fmt::format("  speed error: rms {:.3f} km/h, max {:.3f} km/h ({} valid frames)\n",
+                         s.speed_rms_error_kmh, s.speed_max_error_kmh, s.speed_frames);
+    else
+      out += "  speed error: no valid frame\n";
+    if (s.has_suspension_truth) {
+      if (s.pose_frames > 0)
+        out += fmt::format(
+            "  rail pose vs mount + suspension: pitch rms {:.3f} mrad, height rms {:.2f} mm "
+            "({} frames)\n",
+            s.pitch_rms_error_mrad, s.height_rms_error_mm, s.pose_frames);
+      else
+        out += "  rail pose vs mount + suspension: no frame with a valid rail pose\n";
+    }
+    if (s.truth_rest_frames > 0)
+      out += fmt::format("  at rest in the truth: {} frames, reported distance change {:.4f} m\n",
+                         s.truth_rest_frames, s.rest_distance_m);
+  }
+  out += fmt::format("frame time: median {:.2f} ms, p99 {:.2f} ms, max {:.2f} ms\n",
+                     s.time_median_ms, s.time_p99_ms, s.time_max_ms);
+  out += fmt::format("stage medians: pose {:.2f} ms, rectify {:.2f} ms, match {:.2f} ms\n",
+                     s.pose_median_ms, s.rectify_median_ms, s.match_median_ms);
+  if (s.wall_seconds > 0.0)
+    out += fmt::format("replay time: {:.2f} s ({:.1f} frames/s)\n", s.wall_seconds,
+                       s.frames_processed / s.wall_seconds);
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+
+int runReplay(const Config& config, const ReplayOptions& o) {
+  auto log = logger("app");
+  auto reader = SequenceReader::open(o.sequence);
+  if (!reader) {
+    std::fprintf(stderr, "trainmouse replay: %s\n", reader.error().message.c_str());
+    return kExitBadInput;
+  }
+  const auto mismatches =
+      calibrationMismatches(reader->info(), (o.sequence / "sequence.yaml").string(), config);
+  if (!mismatches.empty()) {
+    for (const auto& m : mismatches) std::fprintf(stderr, "trainmouse replay: %s\n", m.c_str());
+    return kExitBadInput;
+  }
+  auto odometer = mouse::TrackOdometer::create(config);
+  if (!odometer) {
+    std::fprintf(stderr, "trainmouse replay: %s\n", odometer.error().message.c_str());
+    return kExitBadInput;
+  }
+  CsvFile csv;
+  if (auto r = csv.open(o.output); !r) {
+    std::fprintf(stderr, "trainmouse replay: %s\n", r.error().message.c_str());
+    return kExitBadInput;
+  }
+
+  const auto& entries = reader->frames(SequenceCamera::Track);
+  const std::size_t n = entries.size();
+  log->info("replaying {} track frames of {} into {} ({} thread{})", n, o.sequence.string(),
+            o.output.string(), o.threads, o.threads == 1 ? "" : "s");
+  cv::setNumThreads(o.threads);
+  std::optional<FramePrefetcher> prefetch;
+  if (o.threads > 1) prefetch.emplace(*reader, 3);
+
+  const bool progress = !o.quiet && isatty(fileno(stderr));
+  using Clock = std::chrono::steady_clock;
+  const auto start = Clock::now();
+  auto last_progress = start;
+  auto seconds = [](Clock::duration d) { return std::chrono::duration<double>(d).count(); };
+
+  std::vector<ReplayFrame> frames;
+  frames.reserve(n);
+  std::optional<Error> failure;
+  auto r = csv.writeLine(replayCsvHeader());
+  if (!r) failure = r.error();
+  for (std::size_t i = 0; i < n && !failure; ++i) {
+    Expected<cv::Mat> image =
+        prefetch ? prefetch->next() : reader->readFrame(SequenceCamera::Track, i);
+    if (!image) {
+      failure = image.error();
+      break;
+    }
+    const mouse::OdometryEstimate e = odometer->process(entries[i].frame, entries[i].t_ns, *image);
+    if (auto w = csv.writeLine(replayCsvRow(e)); !w) {
+      failure = w.error();
+      break;
+    }
+    frames.push_back(replayFrame(e));
+    if (progress) {
+      const auto now = Clock::now();
+      if (seconds(now - last_progress) >= 0.5 || i + 1 == n) {
+        last_progress = now;
+        const double elapsed = seconds(now - start);
+        std::fprintf(stderr, "\rframe %zu/%zu  %.1f frames/s  s %.2f m  v %.2f km/h    ", i + 1, n,
+                     elapsed > 0 ? (i + 1) / elapsed : 0.0, e.s_m, e.v_mps * 3.6);
+        std::fflush(stderr);
+      }
+    }
+  }
+  if (progress) std::fputc('\n', stderr);
+  prefetch.reset();
+  const double wall = seconds(Clock::now() - start);
+
+  // Close even after a failed frame: the rows written so far stay a valid CSV.
+  if (auto c = csv.close(); !c && !failure) failure = c.error();
+
+  ReplaySummary summary = summarizeReplay(o.sequence.string(), n, frames, odometer->counters(),
+                                          reader->groundTruth(), config.track.model.mount);
+  summary.wall_seconds = wall;
+  std::fputs(formatReplaySummary(summary).c_str(), stdout);
+  std::fflush(stdout);
+  if (failure) {
+    std::fprintf(stderr, "trainmouse replay: %s\n", failure->message.c_str());
+    return kExitFailed;
+  }
+  return kExitOk;
+}
+
+}  // namespace trainmouse::app
