@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <opencv2/imgproc.hpp>
+#include <optional>
 
 #include "camera/sim/random.hpp"
 #include "camera/sim/simulator.hpp"
@@ -270,12 +271,14 @@ struct RenderedCut {
   std::vector<std::int64_t> numbers;
 };
 
-RenderedCut render(const Config& cfg, const std::string& scenario, double start_s, int frames) {
+RenderedCut render(const Config& cfg, const std::string& scenario, double start_s, int frames,
+                   std::optional<double> speed_kmh = std::nullopt) {
   auto sc = sim::builtinScenario(scenario);
   EXPECT_TRUE(sc);
   sim::ScenarioOverrides o;
   o.start_s = start_s;
   o.frames = frames;
+  o.speed_kmh = speed_kmh;
   EXPECT_TRUE(sim::applyOverrides(*sc, o, cfg.track.rate_hz));
   auto s = sim::TrackSimulation::create(cfg, *sc, {});
   EXPECT_TRUE(s);
@@ -341,6 +344,26 @@ TEST(TrackOdometer, ShortCruiseWithinDistanceBoundAndDeterministic) {
   }
   EXPECT_EQ(valid, static_cast<int>(cut.frames.size()) - 1);
   EXPECT_GE(a->counters().keyframe_switches, 3);  // 22 m/s over 0.65 s: several keyframes
+}
+
+TEST(TrackOdometer, ReversingReadsAsNegativeDistanceAndSpeed) {
+  const Config cfg = smallCameraConfig();
+  const RenderedCut cut = render(cfg, "cruise-80", 1.0, 24, -30.0);
+  auto od = TrackOdometer::create(cfg);
+  ASSERT_TRUE(od);
+  const double s0 = cut.sim->groundTruth(cut.numbers.front()).s_m;
+  OdometryEstimate e;
+  for (std::size_t i = 0; i < cut.frames.size(); ++i) {
+    e = od->process(cut.numbers[i], cut.sim->captureTimeNs(cut.numbers[i]), cut.frames[i]);
+    if (i == 0) continue;
+    EXPECT_TRUE(e.valid) << "frame " << i << ": " << e.status;
+    EXPECT_LT(e.v_mps, 0.0);
+  }
+  const double travelled = cut.sim->groundTruth(cut.numbers.back()).s_m - s0;
+  ASSERT_LT(travelled, -3.0);  // 30 km/h backwards for 0.4 s
+  EXPECT_NEAR(e.s_m, travelled, 0.003);
+  EXPECT_NEAR(e.v_mps, -30.0 / 3.6, 0.3);
+  EXPECT_GE(od->counters().keyframe_switches, 1);
 }
 
 TEST(TrackOdometer, StandstillHoldsTheDistance) {
