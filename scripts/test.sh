@@ -32,10 +32,18 @@ if [ "$asan" = 1 ]; then
 fi
 
 if [ "$tsan" = 1 ]; then
-  # The threads so far are the simulator's render threads; the daemon's rings and loop join here.
+  # The threads so far: the simulator's render threads and the replay's frame prefetch thread;
+  # the daemon's rings and loop join here.
   echo "== multi-threaded tests under ThreadSanitizer"
   cmake --preset tsan >/dev/null
-  cmake --build --preset tsan -j "$jobs" --target test_simulator
-  TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$PWD/tests/tsan.supp" \
-    ctest --preset tsan -j "$jobs" -R '^Simulator'
+  cmake --build --preset tsan -j "$jobs" --target test_simulator trainmouse
+  export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$PWD/tests/tsan.supp"
+  ctest --preset tsan -j "$jobs" -R '^Simulator'
+  tsan_seq=$(mktemp -d)
+  trap 'rm -rf "$tsan_seq"' EXIT
+  build/release/src/app/trainmouse simulate --scenario cruise-80 --frames 12 --quiet \
+    --out "$tsan_seq/seq" >/dev/null
+  build/tsan/src/app/trainmouse replay "$tsan_seq/seq" --output "$tsan_seq/replay.csv" \
+    --threads 2 --quiet >/dev/null
+  echo "replay with a prefetch thread: no ThreadSanitizer report"
 fi
