@@ -3,3 +3,8 @@ find_package(benchmark REQUIRED)
 add_executable(bench_simulator bench_simulator.cpp)
 target_link_libraries(bench_simulator PRIVATE trainmouse_core trainmouse_sim benchmark::benchmark)
 target_compile_definitions(bench_simulator PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# Accuracy tables (sub-pixel sweep, scenarios) and time/allocations per frame of src/mouse.
+add_executable(bench_mouse bench_mouse.cpp)
+target_link_libraries(bench_mouse PRIVATE trainmouse_mouse trainmouse_sim benchmark::benchmark)
+target_compile_definitions(bench_mouse PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
