@@ -1139,7 +1139,8 @@ struct Result {
   double cpu_p50_ms = kNaN, cpu_p99_ms = kNaN;  // thread CPU time: robust to a loaded machine
   double news_per_frame = kNaN, mallocs_per_frame = kNaN;
   double pose_ms = kNaN, rectify_ms = kNaN, match_ms = kNaN, total_ms = kNaN;
-  double first_ms = kNaN;  // first frame after create (allocations, wide search)
+  double first_ms = kNaN;     // first frame after create (allocations, wide search)
+  std::string alloc_pattern;  // how the operator-new count per frame varies
   bool odometer = false;
 };
 std::vector<Result> g_results;
@@ -1162,10 +1163,12 @@ double threadCpuMs() {
 // Wall-clock and thread-CPU time and allocations of the timed calls.
 struct Sampler {
   std::vector<double> wall, cpu;
+  std::vector<std::uint32_t> frame_news;  // per timed call
   std::uint64_t news = 0, mallocs = 0;
   Sampler() {
     wall.reserve(1 << 16);
     cpu.reserve(1 << 16);
+    frame_news.reserve(1 << 16);
   }
   template <class F>
   void measure(F&& call) {
@@ -1181,6 +1184,7 @@ struct Sampler {
     if (wall.size() < wall.capacity()) {  // never reallocates while timing
       wall.push_back(ms);
       cpu.push_back(cpu_ms);
+      frame_news.push_back(static_cast<std::uint32_t>(a1.news - a0.news));
     }
   }
   void finish(benchmark::State& state, Result& r) {
@@ -1232,6 +1236,8 @@ void odometerBench(benchmark::State& state, const std::vector<Frame>& frames, co
   Sampler sampler;
   double pose = 0, rect = 0, match = 0, total = 0;
   std::int64_t valid = 0;
+  std::vector<char> switched;
+  switched.reserve(1 << 16);
   for (auto _ : state) {
     if (next == frames.size()) {
       state.PauseTiming();
@@ -1248,10 +1254,31 @@ void odometerBench(benchmark::State& state, const std::vector<Frame>& frames, co
     match += static_cast<double>(e.time_match_ns) * 1e-6;
     total += static_cast<double>(e.time_total_ns) * 1e-6;
     valid += e.valid ? 1 : 0;
+    if (switched.size() < switched.capacity()) switched.push_back(e.keyframe_switched ? 1 : 0);
   }
   const auto n = static_cast<double>(std::max<std::int64_t>(1, state.iterations()));
   Result r;
   r.name = "TrackOdometer/" + refinement;
+  // Allocations per frame: the usual count, and the frames above it (keyframe switches?).
+  if (!sampler.frame_news.empty()) {
+    std::vector<std::uint32_t> sorted = sampler.frame_news;
+    std::sort(sorted.begin(), sorted.end());
+    const std::uint32_t typical = sorted[sorted.size() / 2];
+    std::int64_t above = 0, above_switch = 0, switches = 0;
+    std::uint32_t most = 0;
+    for (std::size_t i = 0; i < sampler.frame_news.size() && i < switched.size(); ++i) {
+      switches += switched[i];
+      most = std::max(most, sampler.frame_news[i]);
+      if (sampler.frame_news[i] > typical) {
+        ++above;
+        above_switch += switched[i];
+      }
+    }
+    r.alloc_pattern = fmt::format(
+        "{}: operator new per frame {} on the median frame, up to {}; {} of {} frames above the "
+        "median, {} of them keyframe switches ({} switches in all)",
+        r.name, typical, most, above, sampler.frame_news.size(), above_switch, switches);
+  }
   r.odometer = true;
   sampler.finish(state, r);
   r.pose_ms = pose / n;
@@ -1467,6 +1494,8 @@ void summary() {
         "(load average {:.2f}: wall-clock times count the time other processes take the "
         "core; cpu: this thread's CPU time)\n",
         load[0]);
+  for (const Result& r : g_results)
+    if (!r.alloc_pattern.empty()) fmt::print("{}\n", r.alloc_pattern);
   fmt::print(
       "(pose/rectify/match: mean of the estimate's stage times; first: the first frame "
       "after create, ms; mal/frm counts every malloc incl. cv::Mat buffers)\n");
@@ -1477,6 +1506,10 @@ void summary() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i)  // Initialize() prints its own flags for --help and exits
+    if (std::string_view(argv[i]) == "--help" || std::string_view(argv[i]) == "-h")
+      fmt::print("{}\nGoogle Benchmark flags (timing part):\n", kUsage);
+  std::fflush(stdout);
   benchmark::Initialize(&argc, argv);
   Options opt;
   std::string error;
