@@ -33,7 +33,9 @@ struct ShiftMeasurement {
   double best_score = 0.0;  // normalised SSD of the best integer match
   double second_score = 0.0;  // of the best match outside its neighbourhood
   bool ambiguous = false;
-  double gain = 1.0;  // brightness of this frame relative to the keyframe
+  // Brightness model keyframe = gain * frame + offset (DN): a frame g times as bright as its
+  // keyframe reads gain = 1 / g.
+  double gain = 1.0;
   double offset = 0.0;
   int iterations = 0;
   int pixels = 0;  // template pixels used by the refinement

@@ -31,7 +31,7 @@ struct OdometryEstimate {
   std::string_view status;    // "ok" or why the frame is not valid
   std::int64_t keyframe = 0;  // frame number of the keyframe in use
   bool keyframe_switched = false;
-  double gain = 1.0;         // brightness relative to the keyframe
+  double gain = 1.0;         // keyframe = gain * frame + offset: 1 / (relative brightness)
   double match_ratio = 0.0;  // best / second-best normalised SSD (lower is more distinct)
   TrackPose pose;            // the camera over the rails
   // Stage times of this frame, ns (not part of any output file: they vary run to run).
