@@ -113,6 +113,9 @@ void* countedNewAligned(std::size_t n, std::align_val_t a) {
 }
 }  // namespace
 
+// These replacements allocate with malloc / aligned_alloc, so free() is the matching release;
+// GCC cannot see that through the replacement and warns.
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
 void* operator new(std::size_t n) {
   if (void* p = countedNew(n)) return p;
   throw std::bad_alloc();
