@@ -129,6 +129,29 @@ void splineCoefficients(const cv::Mat& src, cv::Mat& coef, std::vector<float>& w
   splineColumns(coef, work);
 }
 
+// Spread of the per-pixel normal-flow responses (paper eq. "sigma"), ground metres.
+struct ResponseSpread {
+  double sx = 0.0, sy = 0.0, sxx = 0.0, syy = 0.0;
+  int n = 0;
+  // The minimum-norm shift that explains residual e alone, along its Jacobian J.
+  void add(double e, const Eigen::Vector2d& J) {
+    const double jj = J.squaredNorm();
+    if (!(jj > 0.0)) return;
+    const Eigen::Vector2d d = -e * J / jj;
+    sx += d.x();
+    sy += d.y();
+    sxx += d.x() * d.x();
+    syy += d.y() * d.y();
+    ++n;
+  }
+  Eigen::Vector2d mean() const { return Eigen::Vector2d(sx, sy) / n; }
+  Eigen::Vector2d spread() const {
+    const Eigen::Vector2d m = mean();
+    return {std::sqrt(std::max(0.0, sxx / n - m.x() * m.x())),
+            std::sqrt(std::max(0.0, syy / n - m.y() * m.y()))};
+  }
+};
+
 // Derivative of a homography's image point with respect to its input, at p.
 Eigen::Matrix2d jacobianAt(const Eigen::Matrix3d& H, const Eigen::Vector2d& p) {
   const Eigen::Vector3d q = H * Eigen::Vector3d(p.x(), p.y(), 1.0);
@@ -176,7 +199,6 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
   keyframe_to_ground_ = top_to_ground;
   last_gain_ = 1.0;
   last_offset_ = 0.0;
-  keyframe_to_top_ = top_to_ground.inverse();
 
   // Pixels with a gradient above eps_G (paper), the strongest first up to the budget.
   magnitude_.assign(static_cast<std::size_t>(tw * th), 0.0f);
@@ -382,9 +404,8 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   Eigen::Vector2d D = centre_ground - apply(top_to_ground, centre + start);
 
   // Samples stay two pixels inside the searched area (cubic interpolation's support).
-  const cv::Rect grad_area = clipped;
-  const double c_lo = grad_area.x + 1.0, c_hi = grad_area.x + grad_area.width - 3.0;
-  const double r_lo = grad_area.y + 1.0, r_hi = grad_area.y + grad_area.height - 3.0;
+  const double c_lo = clipped.x + 1.0, c_hi = clipped.x + clipped.width - 3.0;
+  const double r_lo = clipped.y + 1.0, r_hi = clipped.y + clipped.height - 3.0;
   const std::size_t n = tmpl_index_.size();
 
   // d(top-view pixel)/d(ground), at the template's centre in this frame.
@@ -395,7 +416,7 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   // Brightness changes slowly: start from this keyframe's last estimate.
   double gain = last_gain_, offset_dn = last_offset_;
   int iterations = 0;
-  double spread_x = 0.0, spread_y = 0.0;
+  ResponseSpread responses;
   Eigen::Matrix2d cov = Eigen::Matrix2d::Zero();
   int used = 0;
 
@@ -421,27 +442,17 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
     const double std_i = std::sqrt(std::max(1e-12, si2 / k - mean_i * mean_i));
     gain = template_std_ / std_i;
     offset_dn = template_mean_ - gain * mean_i;
-    double sx = 0.0, sy = 0.0, sxx = 0.0, syy = 0.0;
     for (std::size_t i = 0; i < n; ++i) {
       const Eigen::Vector2d q = apply(to_top, Eigen::Vector2d(ground_x_[i], ground_y_[i]) - D);
       if (q.x() < c_lo || q.x() > c_hi || q.y() < r_lo || q.y() > r_hi) continue;
       const double e = gain * bilinear(top, q.x(), q.y()) + offset_dn - tmpl_value_[i];
       // d e / d D with the template's gradient (paper: the gradient of the previous image).
-      const Eigen::Vector2d J = -(Eigen::RowVector2d(tmpl_gx_[i], tmpl_gy_[i]) * M).transpose();
-      const double jj = J.squaredNorm();
-      if (!(jj > 0.0)) continue;
-      const Eigen::Vector2d d = -e * J / jj;
-      sx += d.x();
-      sy += d.y();
-      sxx += d.x() * d.x();
-      syy += d.y() * d.y();
-      ++used;
+      responses.add(e, -(Eigen::RowVector2d(tmpl_gx_[i], tmpl_gy_[i]) * M).transpose());
     }
-    const double mx = sx / used, my = sy / used;
-    spread_x = std::sqrt(std::max(0.0, sxx / used - mx * mx));
-    spread_y = std::sqrt(std::max(0.0, syy / used - my * my));
-    D += Eigen::Vector2d(mx, my);
-    cov << spread_x * spread_x / used, 0.0, 0.0, spread_y * spread_y / used;
+    used = responses.n;
+    D += responses.mean();
+    const Eigen::Vector2d spread = responses.spread();
+    cov << spread.x() * spread.x() / used, 0.0, 0.0, spread.y() * spread.y() / used;
     iterations = 1;
   } else {
     // Gauss-Newton on the ground shift, the frame's gain and offset (Lucas-Kanade, forward
@@ -456,7 +467,7 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
       Eigen::Vector4d b = Eigen::Vector4d::Zero();
       sse = 0.0;
       used = 0;
-      double sx = 0.0, sy = 0.0, sxx = 0.0, syy = 0.0;
+      responses = ResponseSpread{};
       for (std::size_t i = 0; i < n; ++i) {
         const Eigen::Vector2d q = apply(to_top, Eigen::Vector2d(ground_x_[i], ground_y_[i]) - D);
         if (q.x() < c_lo || q.x() > c_hi || q.y() < r_lo || q.y() > r_hi) continue;
@@ -468,23 +479,13 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
         H.noalias() += J * J.transpose();
         b.noalias() += J * e;
         sse += e * e;
-        const double jj = JD.squaredNorm();
-        if (jj > 0.0) {
-          const Eigen::Vector2d d = -e * JD / jj;
-          sx += d.x();
-          sy += d.y();
-          sxx += d.x() * d.x();
-          syy += d.y() * d.y();
-        }
+        responses.add(e, JD);
         ++used;
       }
       if (used < static_cast<int>(kMinRefinePixels)) {
         m.reason = "template left the view";
         return m;
       }
-      const double mx = sx / used, my = sy / used;
-      spread_x = std::sqrt(std::max(0.0, sxx / used - mx * mx));
-      spread_y = std::sqrt(std::max(0.0, syy / used - my * my));
       const Eigen::Vector4d step = H.ldlt().solve(-b);
       if (!step.allFinite()) {
         m.reason = "refinement singular";
@@ -513,8 +514,7 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   m.cov_m2 = cov;
   m.dx_px = moved.x();
   m.dy_px = moved.y();
-  m.sigma_z = spread_x;  // along-track: ground x
-  (void)spread_y;
+  m.sigma_z = responses.spread().x();  // along-track: ground x
   m.gain = gain;
   m.offset = offset_dn;
   m.iterations = iterations;

@@ -27,10 +27,10 @@ struct ShiftMeasurement {
   std::string_view reason;        // empty when ok; else a short static explanation
   Eigen::Vector2d shift_m{0, 0};  // vehicle travel since the keyframe (x forward, y left), m
   Eigen::Matrix2d cov_m2 = Eigen::Matrix2d::Zero();
-  double dx_px = 0.0;       // template motion in top-view pixels: columns
-  double dy_px = 0.0;       // rows (positive: forward travel)
-  double sigma_z = 0.0;     // paper eq. "sigma": spread of the per-pixel along-track responses, px
-  double best_score = 0.0;  // normalised SSD of the best integer match
+  double dx_px = 0.0;         // template motion in top-view pixels: columns
+  double dy_px = 0.0;         // rows (positive: forward travel)
+  double sigma_z = 0.0;       // paper eq. "sigma": spread of the per-pixel along-track responses, m
+  double best_score = 0.0;    // normalised SSD of the best integer match
   double second_score = 0.0;  // of the best match outside its neighbourhood
   bool ambiguous = false;
   // Brightness model keyframe = gain * frame + offset (DN): a frame g times as bright as its
@@ -86,7 +86,6 @@ class KeyframeCorrelator {
   cv::Rect template_rect_;  // in the keyframe's top view
   cv::Mat template_;        // CV_32F
   Eigen::Matrix3d keyframe_to_ground_ = Eigen::Matrix3d::Identity();
-  Eigen::Matrix3d keyframe_to_top_ = Eigen::Matrix3d::Identity();
   cv::Mat search_coef_;  // spline coefficients of the searched area
   std::vector<float> spline_work_;
   double last_gain_ = 1.0, last_offset_ = 0.0;

@@ -176,8 +176,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     s_measured = keyframe_s_ + m.shift_m.x();
     // The shift's variance: the correlation's own, plus the rail pose's uncertainty moving
     // the view of this frame and of the keyframe (independent fits).
-    var_shift = m.cov_m2(0, 0) +
-                2.0 * poseVariance(e.pose, correlator_.templateCentreGround().x());
+    var_shift = m.cov_m2(0, 0) + 2.0 * poseVariance(e.pose, correlator_.templateCentreGround().x());
     last_lat_v_ = (m.shift_m.y() - last_shift_.y()) / dt;
     last_shift_ = m.shift_m;
     e.dx_px = m.dx_px;
