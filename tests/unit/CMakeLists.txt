@@ -4,6 +4,11 @@ foreach(src IN LISTS unit_tests)
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE trainmouse_core trainmouse_mouse trainmouse_sim GTest::gtest_main)
+  foreach(lib IN ITEMS trainmouse_fusion trainmouse_output trainmouse_socketcan trainmouse_replay)
+    if(TARGET ${lib})
+      target_link_libraries(${name} PRIVATE ${lib})
+    endif()
+  endforeach()
   target_compile_definitions(${name} PRIVATE
     TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     TRAINMOUSE_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data")
