@@ -22,6 +22,7 @@ find_package(yaml-cpp REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)
+find_package(Boost 1.74 REQUIRED)  # header-only: Boost.Math distributions
 
 # Third-party headers are system includes so that warnings stay about our own code.
 add_library(trainmouse_opencv INTERFACE)

@@ -138,13 +138,28 @@ tags:
 fusion:
   jerk_psd: 0.5            # process noise: power spectral density of the jerk, (m/s^3)^2/Hz
                            # (> 0). Raise it for lines with frequent hard braking
+  yaw_accel_psd: 1.0e-6    # process noise of the yaw rate, (rad/s^2)^2/Hz (> 0): how fast the
+                           # curvature under the train can change (transition curves)
+  distance_scale_sigma: 2.0e-4  # relative 1-sigma error of the correlator's distance scale
+                           # (0 .. 0.1): the scale comes from the track gauge seen in the image,
+                           # so the gauge's tolerance on the line (mm / 1435) belongs here.
+                           # 2e-4 fits the simulator's exact gauge; a worn line may need 2e-3
   gate_probability: 0.999  # Mahalanobis gate: measurements outside this probability are
                            # rejected, (0, 1)
   tag_lag_frames: 6        # tag fixes enter the filter this many loop frames after their
                            # capture (0 .. 600); must cover the tag detection time (6 = 100 ms
                            # at 60 Hz). Fixed so that outputs are deterministic
-  confidence: 0.9999       # confidence of the over/under-reading bounds of the position sent
-                           # on CAN, (0.5, 1)
+  confidence: 0.9999       # two-sided confidence of the over/under-reading bounds of position
+                           # and speed sent on CAN, (0.5, 1)
+  standstill_speed_sigma: 0.002  # m/s (> 0): the zero-velocity update while the correlator
+                           # sees the train at rest
+  degraded_after_frames: 3 # correlator missing or rejected this many frames in a row: the
+                           # output is flagged degraded (1 .. 600)
+  max_dead_reckoning_s: 0.5  # no accepted correlator measurement for longer than this: the
+                           # output is not valid (0 .. 10 s)
+  bound_limit_m: 5.0       # confidence bounds wider than bound_limit_m + bound_limit_fraction *
+  bound_limit_fraction: 0.05  # (distance since the last fix) are not valid: the ETCS odometry
+                           # envelope (5 m + 5 %)
 
 # Output to the train control system over SocketCAN (src/output, drivers/can).
 can:

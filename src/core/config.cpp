@@ -222,9 +222,21 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     YamlMap m = root.section("fusion");
     auto& p = cfg.fusion;
     p.jerk_psd = m.number("jerk_psd", p.jerk_psd, Range::positive());
+    p.yaw_accel_psd = m.number("yaw_accel_psd", p.yaw_accel_psd, Range::positive());
+    p.distance_scale_sigma =
+        m.number("distance_scale_sigma", p.distance_scale_sigma, Range::closed(0.0, 0.1));
     p.gate_probability = m.number("gate_probability", p.gate_probability, openInterval(0.0, 1.0));
     p.tag_lag_frames = integerIn(m, "tag_lag_frames", p.tag_lag_frames, 0, 600);
     p.confidence = m.number("confidence", p.confidence, openInterval(0.5, 1.0));
+    p.standstill_speed_sigma =
+        m.number("standstill_speed_sigma", p.standstill_speed_sigma, Range::positive());
+    p.degraded_after_frames =
+        integerIn(m, "degraded_after_frames", p.degraded_after_frames, 1, 600);
+    p.max_dead_reckoning_s =
+        m.number("max_dead_reckoning_s", p.max_dead_reckoning_s, Range::closed(0.0, 10.0));
+    p.bound_limit_m = m.number("bound_limit_m", p.bound_limit_m, Range::positive());
+    p.bound_limit_fraction =
+        m.number("bound_limit_fraction", p.bound_limit_fraction, Range::closed(0.0, 1.0));
     m.finish();
   }
 

@@ -64,10 +64,17 @@ struct TagParams {
 };
 
 struct FusionParams {
-  double jerk_psd = 0.5;            // process noise, (m/s^3)^2 / Hz
-  double gate_probability = 0.999;  // Mahalanobis gate
-  int tag_lag_frames = 6;           // fixed lag at which tag fixes enter the filter
-  double confidence = 0.9999;       // for the over/under-reading bounds of s
+  double jerk_psd = 0.5;                  // process noise, (m/s^3)^2 / Hz
+  double yaw_accel_psd = 1e-6;            // process noise of the yaw rate, (rad/s^2)^2 / Hz
+  double distance_scale_sigma = 2e-4;     // relative 1-sigma error of the correlator's scale
+  double gate_probability = 0.999;        // Mahalanobis gate
+  int tag_lag_frames = 6;                 // fixed lag at which tag fixes enter the filter
+  double confidence = 0.9999;             // for the over/under-reading bounds of s
+  double standstill_speed_sigma = 0.002;  // zero-velocity update at rest, m/s
+  int degraded_after_frames = 3;       // correlator missing or rejected this many frames: degraded
+  double max_dead_reckoning_s = 0.5;   // no accepted correlator shift for longer: not valid
+  double bound_limit_m = 5.0;          // bounds wider than limit_m + limit_fraction * distance
+  double bound_limit_fraction = 0.05;  // since the last fix (ETCS): degraded and not valid
 };
 
 struct CanConfig {

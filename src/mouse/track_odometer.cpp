@@ -182,6 +182,9 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     e.dx_px = m.dx_px;
     e.dy_px = m.dy_px;
     e.sigma_z = std::sqrt(m.cov_m2(0, 0));
+    e.shift_m = m.shift_m.x();
+    e.var_shift = var_shift;
+    e.shift_keyframe = keyframe_frame_;
     need_wide_search_ = false;
   } else {
     // Dead reckoning on the last speed; the next frame searches wide.

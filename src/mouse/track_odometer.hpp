@@ -3,6 +3,7 @@
 // the top view, the keyframe correlation and the metric distance and speed. Everything it needs
 // per frame is allocated on the first frames; the steady state does not allocate.
 #include <cstdint>
+#include <limits>
 #include <opencv2/core.hpp>
 #include <string_view>
 
@@ -28,6 +29,12 @@ struct OdometryEstimate {
   double dx_px = 0.0;         // raw correlator shift since the keyframe, top-view pixels
   double dy_px = 0.0;
   double sigma_z = 0.0;
+  // The along-track shift measured in this frame against keyframe `shift_keyframe`, in metres
+  // on the ground, and its variance: what the fusion uses (NaN when nothing was measured).
+  // Shifts against one keyframe share its error; s_m and v_mps hide that structure.
+  double shift_m = std::numeric_limits<double>::quiet_NaN();
+  double var_shift = std::numeric_limits<double>::quiet_NaN();
+  std::int64_t shift_keyframe = -1;
   std::string_view status;    // "ok" or why the frame is not valid
   std::int64_t keyframe = 0;  // frame number of the keyframe in use
   bool keyframe_switched = false;

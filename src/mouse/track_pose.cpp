@@ -291,6 +291,7 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
   pose.pitch_var = cov(0, 0);
   pose.height_var = cov(2, 2);
   pose.pitch_height_cov = cov(0, 2);
+  pose.curvature_var = cov(4, 4);
   return pose;
 }
 

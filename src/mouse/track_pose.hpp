@@ -21,8 +21,9 @@ struct TrackPose {
   // Variances of the fitted pitch (rad^2) and height (m^2), and their covariance; the edge
   // points are taken as independent, so these are lower bounds.
   double pitch_var = 0.0, height_var = 0.0, pitch_height_cov = 0.0;
-  int edge_points = 0;  // edge points used
-  bool valid = false;   // false: too few rail edges found; the nominal mount is kept
+  double curvature_var = 0.0;  // (1/m)^2, same caveat
+  int edge_points = 0;         // edge points used
+  bool valid = false;          // false: too few rail edges found; the nominal mount is kept
 };
 
 struct TrackPoseParams {

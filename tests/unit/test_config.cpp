@@ -141,6 +141,13 @@ TEST(Config, ShippedConfigEqualsStructDefaults) {
   EXPECT_EQ(c.fusion.gate_probability, d.fusion.gate_probability);
   EXPECT_EQ(c.fusion.tag_lag_frames, d.fusion.tag_lag_frames);
   EXPECT_EQ(c.fusion.confidence, d.fusion.confidence);
+  EXPECT_EQ(c.fusion.yaw_accel_psd, d.fusion.yaw_accel_psd);
+  EXPECT_EQ(c.fusion.distance_scale_sigma, d.fusion.distance_scale_sigma);
+  EXPECT_EQ(c.fusion.standstill_speed_sigma, d.fusion.standstill_speed_sigma);
+  EXPECT_EQ(c.fusion.degraded_after_frames, d.fusion.degraded_after_frames);
+  EXPECT_EQ(c.fusion.max_dead_reckoning_s, d.fusion.max_dead_reckoning_s);
+  EXPECT_EQ(c.fusion.bound_limit_m, d.fusion.bound_limit_m);
+  EXPECT_EQ(c.fusion.bound_limit_fraction, d.fusion.bound_limit_fraction);
 
   EXPECT_EQ(c.can.enabled, d.can.enabled);
   EXPECT_EQ(c.can.interface, d.can.interface);

@@ -1,0 +1,365 @@
+#include "fusion/navigation_fusion.hpp"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <boost/math/distributions/chi_squared.hpp>
+#include <boost/math/distributions/normal.hpp>
+#include <cmath>
+#include <limits>
+#include <tuple>
+
+namespace trainmouse::fusion {
+
+namespace {
+
+// Priors at the first frame: the run's own chainage and heading start at exactly zero; speed
+// and acceleration are unknown until the correlator has seen two frames.
+constexpr double kPriorSpeedSigma = 50.0;       // m/s, above any train
+constexpr double kPriorAccelSigma = 1.5;        // m/s^2, emergency braking
+constexpr double kPriorYawRateSigma = 0.05;     // rad/s, a 200 m curve at 36 km/h
+constexpr double kStandstillAccelSigma = 0.02;  // m/s^2 at rest
+// Yaw rate from the curvature seen ahead: it leads the vehicle by the look-ahead distance, so
+// in a transition curve it is wrong by (dkappa/ds) * lookahead; 1e-4 1/m covers a 300 m curve
+// entered over 60 m seen 10 m ahead.
+constexpr double kCurvatureLookaheadError = 1e-4;
+constexpr double kMinSpeedForCurvature = 2.0;  // m/s
+constexpr int kFixQueue = 32;
+// Consecutive accepted shifts before the output is valid: two at the start (speed needs two
+// frames); after the track was lost, more, because a dead-reckoned state with a wide covariance
+// accepts almost anything once (a frozen correlator crossing the prediction, say).
+constexpr int kStartFrames = 2;
+constexpr int kRecoveryFrames = 10;
+
+bool earlier(const PositionFix& a, const PositionFix& b) {
+  return std::tie(a.t_ns, a.tag_id, a.s_m, a.var_s) < std::tie(b.t_ns, b.tag_id, b.s_m, b.var_s);
+}
+
+}  // namespace
+
+Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params) {
+  if (!(params.gate_probability > 0.0 && params.gate_probability < 1.0))
+    return fail(
+        fmt::format("fusion.gate_probability: must be in (0, 1), got {}", params.gate_probability));
+  if (!(params.confidence > 0.5 && params.confidence < 1.0))
+    return fail(fmt::format("fusion.confidence: must be in (0.5, 1), got {}", params.confidence));
+  if (params.tag_lag_frames < 0 || params.tag_lag_frames > 600)
+    return fail(
+        fmt::format("fusion.tag_lag_frames: must be in 0 .. 600, got {}", params.tag_lag_frames));
+  if (!(params.jerk_psd > 0.0) || !(params.yaw_accel_psd > 0.0) ||
+      !(params.standstill_speed_sigma > 0.0) || !(params.distance_scale_sigma >= 0.0))
+    return fail("fusion: process noise, standstill sigma and scale sigma must be positive");
+  return NavigationFusion(params);
+}
+
+NavigationFusion::NavigationFusion(const FusionParams& params) : params_(params) {
+  noise_.jerk_psd = params.jerk_psd;
+  noise_.yaw_accel_psd = params.yaw_accel_psd;
+  gate1_ = boost::math::quantile(boost::math::chi_squared(1.0), params.gate_probability);
+  gate2_ = boost::math::quantile(boost::math::chi_squared(2.0), params.gate_probability);
+  bound_z_ =
+      boost::math::quantile(boost::math::normal(0.0, 1.0), 1.0 - 0.5 * (1.0 - params.confidence));
+  history_.resize(static_cast<std::size_t>(params.tag_lag_frames) + 2);
+  pending_.reserve(kFixQueue);
+}
+
+void NavigationFusion::initialise(const CorrelatorObservation& obs) {
+  StateVector x = StateVector::Zero();
+  StateMatrix P = StateMatrix::Zero();
+  P(kV, kV) = kPriorSpeedSigma * kPriorSpeedSigma;
+  P(kA, kA) = kPriorAccelSigma * kPriorAccelSigma;
+  P(kYawRate, kYawRate) = kPriorYawRateSigma * kPriorYawRateSigma;
+  P(kScale, kScale) = params_.distance_scale_sigma * params_.distance_scale_sigma;
+  filter_.reset(obs.t_ns, x, P);
+  clone_frame_ = obs.keyframe;
+  initialised_ = true;
+}
+
+bool NavigationFusion::addFix(const PositionFix& fix) {
+  if (pending_.size() >= static_cast<std::size_t>(kFixQueue) || !std::isfinite(fix.s_m) ||
+      !(fix.var_s > 0.0) || !std::isfinite(fix.var_s)) {
+    ++counters_.fixes_dropped;
+    return false;
+  }
+  pending_.push_back({fix, step_count_});
+  return true;
+}
+
+NavigationFusion::Step* NavigationFusion::stepAt(std::int64_t index) {
+  const auto n = static_cast<std::int64_t>(history_.size());
+  if (index < 0 || index >= step_count_ || index <= step_count_ - 1 - n) return nullptr;
+  return &history_[static_cast<std::size_t>(index % n)];
+}
+
+FusedEstimate NavigationFusion::process(const CorrelatorObservation& obs) {
+  if (initialised_ && obs.t_ns <= filter_.t_ns()) {
+    ++counters_.time_not_increasing;
+    FusedEstimate e = makeEstimate(obs);
+    e.valid = false;
+    return e;
+  }
+  ++counters_.frames;
+  if (!initialised_) initialise(obs);
+  const std::int64_t index = step_count_++;
+  Step& step =
+      history_[static_cast<std::size_t>(index % static_cast<std::int64_t>(history_.size()))];
+  step.index = index;
+  step.obs = obs;
+  step.before = filter_;
+  step.clone_frame_before = clone_frame_;
+  step.fix_count = 0;
+  runStep(step, true);
+  applyDueFixes(index);
+  return makeEstimate(obs);
+}
+
+void NavigationFusion::runStep(Step& step, bool first) {
+  const CorrelatorObservation& obs = step.obs;
+  for (int i = 0; i < step.fix_count; ++i) {
+    filter_.predict(step.fixes[static_cast<std::size_t>(i)].fix.t_ns, noise_);
+    applyFix(step.fixes[static_cast<std::size_t>(i)], false);
+  }
+  filter_.predict(obs.t_ns, noise_);
+
+  if (obs.has_shift && obs.shift_keyframe == clone_frame_ && obs.shift_keyframe != obs.frame) {
+    const StateVector& x = filter_.x();
+    const double k = x(kScale);
+    const double d = x(kS) - x(kKeyframeS);
+    MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
+    H(0, kS) = 1.0 + k;
+    H(0, kKeyframeS) = -(1.0 + k);
+    H(0, kScale) = d;
+    const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d);
+    const Eigen::Matrix<double, 1, 1> R(obs.var_shift);
+    const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
+    if (first) {
+      shift_missing_run_ = 0;
+      if (r.accepted) {
+        ++counters_.shifts_accepted;
+        ++shifts_accepted_total_;
+        ++shift_accepted_run_;
+        shift_rejected_run_ = 0;
+        last_shift_t_ns_ = obs.t_ns;
+      } else {
+        ++counters_.shifts_rejected;
+        ++shift_rejected_run_;
+        shift_accepted_run_ = 0;
+      }
+    }
+  } else if (first) {
+    if (obs.has_shift && obs.shift_keyframe != obs.frame) ++counters_.keyframe_unknown;
+    ++counters_.shifts_missing;
+    ++shift_missing_run_;
+    shift_accepted_run_ = 0;
+  }
+
+  if (obs.standstill) {
+    MeasurementMatrix<2> H = MeasurementMatrix<2>::Zero();
+    H(0, kV) = 1.0;
+    H(1, kA) = 1.0;
+    const Eigen::Vector2d y(-filter_.x()(kV), -filter_.x()(kA));
+    Eigen::Matrix2d R = Eigen::Matrix2d::Zero();
+    R(0, 0) = params_.standstill_speed_sigma * params_.standstill_speed_sigma;
+    R(1, 1) = kStandstillAccelSigma * kStandstillAccelSigma;
+    const UpdateResult r = filter_.update<2>(H, y, R, gate2_);
+    if (first) ++(r.accepted ? counters_.standstill_accepted : counters_.standstill_rejected);
+  }
+
+  const double v = filter_.x()(kV);
+  if (obs.has_curvature && std::abs(v) > kMinSpeedForCurvature && obs.curvature_var >= 0.0) {
+    MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
+    H(0, kYawRate) = 1.0;
+    const double kappa = obs.curvature_1pm;
+    const Eigen::Matrix<double, 1, 1> y(kappa * v - filter_.x()(kYawRate));
+    const double look = v * kCurvatureLookaheadError;
+    const Eigen::Matrix<double, 1, 1> R(v * v * obs.curvature_var +
+                                        kappa * kappa * filter_.P()(kV, kV) + look * look);
+    const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
+    if (first) ++(r.accepted ? counters_.curvature_accepted : counters_.curvature_rejected);
+  }
+
+  if (obs.keyframe >= 0 && obs.keyframe != clone_frame_) {
+    filter_.cloneKeyframe();
+    clone_frame_ = obs.keyframe;
+  }
+}
+
+void NavigationFusion::applyFix(AppliedFix& f, bool first) {
+  const double inf = std::numeric_limits<double>::infinity();
+  if (first) {
+    if (!offset_started_) {
+      f.use = FixUse::start_offset;
+    } else {
+      MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
+      H(0, kS) = 1.0;
+      H(0, kChainageOffset) = 1.0;
+      const Eigen::Matrix<double, 1, 1> y(f.fix.s_m - filter_.x()(kS) -
+                                          filter_.x()(kChainageOffset));
+      const Eigen::Matrix<double, 1, 1> R(f.fix.var_s);
+      const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
+      if (r.accepted) {
+        f.use = FixUse::update;
+      } else {
+        // With only one earlier fix there is no telling which of the two is wrong: start again
+        // from the newer one and wait for a third to agree.
+        f.use = absolute_ ? FixUse::rejected : FixUse::start_offset;
+        ++counters_.fixes_rejected;
+        ++fix_rejected_run_;
+      }
+    }
+    if (f.use == FixUse::start_offset) {
+      filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s);
+      offset_started_ = true;
+      absolute_ = false;
+    } else if (f.use == FixUse::update) {
+      absolute_ = true;
+      ++counters_.fixes_accepted;
+      fix_rejected_run_ = 0;
+      last_fix_t_ns_ = f.fix.t_ns;
+      s_at_last_fix_ = filter_.x()(kS);
+    }
+    return;
+  }
+  if (f.use == FixUse::start_offset) {
+    filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s);
+  } else if (f.use == FixUse::update) {
+    MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
+    H(0, kS) = 1.0;
+    H(0, kChainageOffset) = 1.0;
+    const Eigen::Matrix<double, 1, 1> y(f.fix.s_m - filter_.x()(kS) - filter_.x()(kChainageOffset));
+    const Eigen::Matrix<double, 1, 1> R(f.fix.var_s);
+    filter_.update<1>(H, y, R, inf);
+  }
+}
+
+void NavigationFusion::applyDueFixes(std::int64_t current) {
+  if (pending_.empty()) return;
+  std::sort(pending_.begin(), pending_.end(),
+            [](const PendingFix& a, const PendingFix& b) { return earlier(a.fix, b.fix); });
+  const auto n = static_cast<std::int64_t>(history_.size());
+  const std::int64_t oldest = std::max<std::int64_t>(0, current - n + 1);
+  std::size_t kept = 0;
+  for (std::size_t i = 0; i < pending_.size(); ++i) {
+    const PendingFix p = pending_[i];
+    // The step whose interval holds the capture time: the first frame at or after it.
+    std::int64_t anchor = -1;
+    for (std::int64_t j = oldest; j <= current; ++j) {
+      if (stepAt(j)->obs.t_ns >= p.fix.t_ns) {
+        anchor = j;
+        break;
+      }
+    }
+    if (anchor < 0) {  // captured after the newest track frame: wait
+      pending_[kept++] = p;
+      continue;
+    }
+    Step* step = stepAt(anchor);
+    const bool too_old =
+        p.fix.t_ns < step->before.t_ns() || (anchor == 0 && p.fix.t_ns < step->obs.t_ns);
+    if (too_old || step->fix_count >= kFixesPerStep) {
+      ++counters_.fixes_dropped;
+      continue;
+    }
+    if (anchor + params_.tag_lag_frames > current) {  // not due yet
+      pending_[kept++] = p;
+      continue;
+    }
+    if (anchor + params_.tag_lag_frames < current) ++counters_.fixes_late;
+    // Insert in time order, then run the history again from that step.
+    int pos = step->fix_count;
+    while (pos > 0 && earlier(p.fix, step->fixes[static_cast<std::size_t>(pos - 1)].fix)) {
+      step->fixes[static_cast<std::size_t>(pos)] = step->fixes[static_cast<std::size_t>(pos - 1)];
+      --pos;
+    }
+    ++step->fix_count;
+    filter_ = step->before;
+    clone_frame_ = step->clone_frame_before;
+    for (int k = 0; k < pos; ++k) {
+      filter_.predict(step->fixes[static_cast<std::size_t>(k)].fix.t_ns, noise_);
+      applyFix(step->fixes[static_cast<std::size_t>(k)], false);
+    }
+    AppliedFix& added = step->fixes[static_cast<std::size_t>(pos)];
+    added = AppliedFix{p.fix, FixUse::rejected};
+    filter_.predict(p.fix.t_ns, noise_);
+    applyFix(added, true);
+    // The rest of this step, with the fixes after the new one, then the later steps.
+    const int count = step->fix_count;
+    for (int k = pos + 1; k < count; ++k) {
+      filter_.predict(step->fixes[static_cast<std::size_t>(k)].fix.t_ns, noise_);
+      applyFix(step->fixes[static_cast<std::size_t>(k)], false);
+    }
+    step->fix_count = 0;  // the fixes are applied above; run only the frame's own updates
+    runStep(*step, false);
+    step->fix_count = count;
+    for (std::int64_t j = anchor + 1; j <= current; ++j) {
+      Step* later = stepAt(j);
+      later->before = filter_;
+      later->clone_frame_before = clone_frame_;
+      runStep(*later, false);
+    }
+  }
+  pending_.resize(kept);
+}
+
+FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
+  const StateVector& x = filter_.x();
+  const StateMatrix& P = filter_.P();
+  FusedEstimate e;
+  e.t_ns = obs.t_ns;
+  e.chainage_absolute = absolute_;
+  if (absolute_) {
+    e.s_m = x(kS) + x(kChainageOffset);
+    e.var_s = P(kS, kS) + P(kChainageOffset, kChainageOffset) + 2.0 * P(kS, kChainageOffset);
+    e.cov_sv = P(kS, kV) + P(kChainageOffset, kV);
+  } else {
+    e.s_m = x(kS);
+    e.var_s = P(kS, kS);
+    e.cov_sv = P(kS, kV);
+  }
+  e.v_mps = x(kV);
+  e.a_mps2 = x(kA);
+  e.heading_rad = x(kHeading);
+  e.yaw_rate_rps = x(kYawRate);
+  e.var_v = P(kV, kV);
+  e.var_a = P(kA, kA);
+  e.var_heading = P(kHeading, kHeading);
+  e.var_yaw_rate = P(kYawRate, kYawRate);
+  e.scale_error = x(kScale);
+  const double half_s = bound_z_ * std::sqrt(std::max(0.0, e.var_s));
+  const double half_v = bound_z_ * std::sqrt(std::max(0.0, e.var_v));
+  e.s_lower_m = e.s_m - half_s;
+  e.s_upper_m = e.s_m + half_s;
+  e.v_lower_mps = e.v_mps - half_v;
+  e.v_upper_mps = e.v_mps + half_v;
+
+  if (shifts_accepted_total_ > 0) {
+    if (e.v_lower_mps > 0.0)
+      direction_ = Direction::forward;
+    else if (e.v_upper_mps < 0.0)
+      direction_ = Direction::reverse;
+  }
+  e.direction = direction_;  // kept through standstill: the last direction of travel
+  e.standstill = obs.standstill;
+  e.motion_start = obs.motion_start;
+  e.last_fix_t_ns = last_fix_t_ns_;
+
+  const int n = params_.degraded_after_frames;
+  e.correlator_missing = shift_missing_run_ >= n;
+  e.correlator_rejected = shift_rejected_run_ >= n;
+  e.fix_rejected = fix_rejected_run_ > 0;
+  e.dead_reckoning_too_long =
+      last_shift_t_ns_ < 0 ||
+      static_cast<double>(obs.t_ns - last_shift_t_ns_) * 1e-9 > params_.max_dead_reckoning_s;
+  const double travelled = std::abs(x(kS) - s_at_last_fix_);
+  e.bounds_too_wide = half_s > params_.bound_limit_m + params_.bound_limit_fraction * travelled;
+  const bool finite = std::isfinite(e.s_m) && std::isfinite(e.v_mps) && std::isfinite(e.var_s) &&
+                      std::isfinite(e.var_v);
+  if (e.dead_reckoning_too_long && shifts_accepted_total_ >= kStartFrames) recovering_ = true;
+  if (lost_ && shift_accepted_run_ >= (recovering_ ? kRecoveryFrames : kStartFrames)) lost_ = false;
+  if (e.dead_reckoning_too_long) lost_ = true;
+  e.valid = initialised_ && finite && !lost_ && !e.dead_reckoning_too_long && !e.bounds_too_wide &&
+            fix_rejected_run_ < 2;
+  return e;
+}
+
+}  // namespace trainmouse::fusion

@@ -1,0 +1,87 @@
+#include "fusion/train_motion_filter.hpp"
+
+#include <Eigen/Cholesky>
+
+namespace trainmouse::fusion {
+
+void TrainMotionFilter::reset(std::int64_t t_ns, const StateVector& x, const StateMatrix& P) {
+  t_ns_ = t_ns;
+  x_ = x;
+  P_ = P;
+}
+
+void TrainMotionFilter::predict(std::int64_t t_ns, const MotionNoise& noise) {
+  if (t_ns <= t_ns_) return;
+  const double dt = static_cast<double>(t_ns - t_ns_) * 1e-9;
+  t_ns_ = t_ns;
+  StateMatrix F = StateMatrix::Identity();
+  F(kS, kV) = dt;
+  F(kS, kA) = 0.5 * dt * dt;
+  F(kV, kA) = dt;
+  F(kHeading, kYawRate) = dt;
+  x_ = F * x_;
+  // White jerk into (s, v, a) and white yaw acceleration into (heading, yaw rate), integrated
+  // exactly over dt (so a dropped frame costs the right amount of certainty).
+  StateMatrix Q = StateMatrix::Zero();
+  const double dt2 = dt * dt, dt3 = dt2 * dt, dt4 = dt3 * dt, dt5 = dt4 * dt;
+  const double qj = noise.jerk_psd;
+  Q(kS, kS) = qj * dt5 / 20.0;
+  Q(kS, kV) = Q(kV, kS) = qj * dt4 / 8.0;
+  Q(kS, kA) = Q(kA, kS) = qj * dt3 / 6.0;
+  Q(kV, kV) = qj * dt3 / 3.0;
+  Q(kV, kA) = Q(kA, kV) = qj * dt2 / 2.0;
+  Q(kA, kA) = qj * dt;
+  const double qy = noise.yaw_accel_psd;
+  Q(kHeading, kHeading) = qy * dt3 / 3.0;
+  Q(kHeading, kYawRate) = Q(kYawRate, kHeading) = qy * dt2 / 2.0;
+  Q(kYawRate, kYawRate) = qy * dt;
+  P_ = F * P_ * F.transpose() + Q;
+  P_ = 0.5 * (P_ + P_.transpose()).eval();
+}
+
+template <int M>
+UpdateResult TrainMotionFilter::update(const MeasurementMatrix<M>& H,
+                                       const Eigen::Matrix<double, M, 1>& innovation,
+                                       const Eigen::Matrix<double, M, M>& R, double gate_d2) {
+  using SquareM = Eigen::Matrix<double, M, M>;
+  const Eigen::Matrix<double, kStateSize, M> PHt = P_ * H.transpose();
+  const SquareM S = H * PHt + R;
+  const Eigen::LDLT<SquareM> ldlt(S);
+  UpdateResult r;
+  if (ldlt.info() != Eigen::Success || !ldlt.isPositive()) return r;
+  r.d2 = innovation.dot(ldlt.solve(innovation));
+  if (!(r.d2 <= gate_d2)) return r;
+  const Eigen::Matrix<double, kStateSize, M> K = ldlt.solve(PHt.transpose()).transpose();
+  x_ += K * innovation;
+  // Joseph form: stays symmetric and positive whatever the rounding.
+  const StateMatrix IKH = StateMatrix::Identity() - K * H;
+  P_ = IKH * P_ * IKH.transpose() + K * R * K.transpose();
+  P_ = 0.5 * (P_ + P_.transpose()).eval();
+  r.accepted = true;
+  return r;
+}
+
+template UpdateResult TrainMotionFilter::update<1>(const MeasurementMatrix<1>&,
+                                                   const Eigen::Matrix<double, 1, 1>&,
+                                                   const Eigen::Matrix<double, 1, 1>&, double);
+template UpdateResult TrainMotionFilter::update<2>(const MeasurementMatrix<2>&,
+                                                   const Eigen::Matrix<double, 2, 1>&,
+                                                   const Eigen::Matrix<double, 2, 2>&, double);
+
+void TrainMotionFilter::cloneKeyframe() {
+  x_(kKeyframeS) = x_(kS);
+  P_.row(kKeyframeS) = P_.row(kS);
+  P_.col(kKeyframeS) = P_.col(kS);
+  P_(kKeyframeS, kKeyframeS) = P_(kS, kS);
+}
+
+void TrainMotionFilter::initialiseChainageOffset(double fix_s_m, double fix_var) {
+  x_(kChainageOffset) = fix_s_m - x_(kS);
+  for (int j = 0; j < kStateSize; ++j) {
+    if (j == kChainageOffset) continue;
+    P_(kChainageOffset, j) = P_(j, kChainageOffset) = -P_(kS, j);
+  }
+  P_(kChainageOffset, kChainageOffset) = P_(kS, kS) + fix_var;
+}
+
+}  // namespace trainmouse::fusion

@@ -1,0 +1,64 @@
+#pragma once
+// The train's motion as an extended Kalman filter state. A train is a heavy body on a fixed
+// path: its along-track motion is driven by a jerk that traction and brakes keep small, and its
+// heading by the curvature of the track under it. Fixed-size Eigen types only: predict and
+// update never allocate.
+#include <Eigen/Core>
+#include <cstdint>
+
+namespace trainmouse::fusion {
+
+enum StateIndex : int {
+  kS = 0,           // along-track position since the start of the run, m
+  kV,               // speed, m/s, forward positive
+  kA,               // acceleration, m/s^2
+  kHeading,         // planar heading relative to the start of the run, rad
+  kYawRate,         // rad/s
+  kScale,           // relative error of the correlator's distance scale: it reads (1 + k) * true
+  kKeyframeS,       // s at the capture of the correlator's keyframe (a clone of kS)
+  kChainageOffset,  // absolute route chainage - s, once tag fixes gave it
+  kStateSize
+};
+
+using StateVector = Eigen::Matrix<double, kStateSize, 1>;
+using StateMatrix = Eigen::Matrix<double, kStateSize, kStateSize>;
+template <int M>
+using MeasurementMatrix = Eigen::Matrix<double, M, kStateSize>;
+
+struct MotionNoise {
+  double jerk_psd = 0.5;        // (m/s^3)^2 / Hz
+  double yaw_accel_psd = 1e-6;  // (rad/s^2)^2 / Hz
+};
+
+struct UpdateResult {
+  bool accepted = false;
+  double d2 = 0.0;  // squared Mahalanobis distance of the innovation
+};
+
+class TrainMotionFilter {
+ public:
+  void reset(std::int64_t t_ns, const StateVector& x, const StateMatrix& P);
+  // Moves the state to capture time t_ns (not before the current time).
+  void predict(std::int64_t t_ns, const MotionNoise& noise);
+  // Applies z - h(x) = innovation with Jacobian H and noise R unless its squared Mahalanobis
+  // distance exceeds gate_d2 (then the state is left as it was).
+  template <int M>
+  UpdateResult update(const MeasurementMatrix<M>& H, const Eigen::Matrix<double, M, 1>& innovation,
+                      const Eigen::Matrix<double, M, M>& R, double gate_d2);
+  // The correlator's new keyframe is the current position: copy kS, with its correlations.
+  void cloneKeyframe();
+  // Starts the chainage offset from one fix: c = z - s, so that s + c carries exactly the fix's
+  // variance and every correlation of s.
+  void initialiseChainageOffset(double fix_s_m, double fix_var);
+
+  const StateVector& x() const { return x_; }
+  const StateMatrix& P() const { return P_; }
+  std::int64_t t_ns() const { return t_ns_; }
+
+ private:
+  StateVector x_ = StateVector::Zero();
+  StateMatrix P_ = StateMatrix::Zero();
+  std::int64_t t_ns_ = 0;
+};
+
+}  // namespace trainmouse::fusion
