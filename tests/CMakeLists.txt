@@ -1,6 +1,7 @@
 include(GoogleTest)
 add_subdirectory(unit)
 add_subdirectory(integration)
+add_subdirectory(tools)
 if(TRAINMOUSE_BUILD_BENCHMARKS)
   add_subdirectory(bench)
 endif()

@@ -18,9 +18,9 @@ enum DegradedReason : std::uint16_t {
   degraded_correlator_rejected = 1u << 1,  // correlator measurements failing the gate
   degraded_sfm_missing = 1u << 2,
   degraded_sfm_rejected = 1u << 3,
-  degraded_tag_fix_rejected = 1u << 4,     // the last tag fix(es) failed the gate
-  degraded_no_absolute_fix = 1u << 5,      // chainage still relative to the start of the run
-  degraded_bounds_too_wide = 1u << 6,      // confidence interval beyond the configured limit
+  degraded_tag_fix_rejected = 1u << 4,  // the last tag fix(es) failed the gate
+  degraded_no_absolute_fix = 1u << 5,   // chainage still relative to the start of the run
+  degraded_bounds_too_wide = 1u << 6,   // confidence interval beyond the configured limit
   degraded_camera_drops = 1u << 7,
   degraded_deadline_miss = 1u << 8,
   degraded_can_tx = 1u << 9,               // CAN frames queued or dropped
@@ -31,8 +31,8 @@ enum DegradedReason : std::uint16_t {
 struct NavigationReport {
   std::int64_t t_ns = 0;  // capture time of the frame the estimate is for (CLOCK_MONOTONIC)
   // Fused estimate.
-  double s_m = 0;  // chainage: since the start of the run, or absolute after a tag fix
-  double v_mps = 0;       // signed, forward positive
+  double s_m = 0;    // chainage: since the start of the run, or absolute after a tag fix
+  double v_mps = 0;  // signed, forward positive
   double a_mps2 = 0;
   double heading_rad = 0;  // planar, relative to the start unless a tag fix gave it
   double yaw_rate_rps = 0;

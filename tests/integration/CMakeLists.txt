@@ -19,3 +19,13 @@ add_test(NAME cli_replay
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_replay.sh $<TARGET_FILE:trainmouse>
           ${PROJECT_SOURCE_DIR})
 set_tests_properties(cli_replay PROPERTIES LABELS integration TIMEOUT 900)
+
+# The CAN codec against config/trainmouse.dbc, decoded by canmatrix (skipped without it).
+# tests/tools (can_codec_tool) is added after this folder: test for its library instead.
+if(TARGET trainmouse_output)
+  add_test(NAME can_codec_dbc
+    COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/can_codec_dbc.sh $<TARGET_FILE:can_codec_tool>
+            ${PROJECT_SOURCE_DIR})
+  set_tests_properties(can_codec_dbc PROPERTIES LABELS integration TIMEOUT 120
+    SKIP_RETURN_CODE 77)
+endif()
