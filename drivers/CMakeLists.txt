@@ -1,2 +1,3 @@
 # Drivers depend on src/core only; src/ never includes a driver.
 add_subdirectory(camera)
+add_subdirectory(can)
