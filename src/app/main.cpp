@@ -167,6 +167,12 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 64))
       ->capture_default_str();
   replay->add_flag("-q,--quiet", ro.quiet, "no progress line");
+  replay->add_option("--can-log", ro.can_log,
+                     "also write the CAN frames it would send, candump -L format, stamped with "
+                     "the frames' capture times");
+  replay->add_option("--fixes", ro.fixes,
+                     "position fixes CSV t_ns,s_m,sigma_m[,tag_id] for the fusion (e.g. surveyed "
+                     "references), applied at their capture time");
 
   try {
     app.parse(argc, argv);

@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <boost/math/distributions/chi_squared.hpp>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
@@ -11,6 +12,7 @@
 #include <cstdio>
 #include <cstring>
 #include <deque>
+#include <fstream>
 #include <limits>
 #include <mutex>
 #include <opencv2/core/utility.hpp>
@@ -21,6 +23,7 @@
 
 #include "core/logging.hpp"
 #include "core/text.hpp"
+#include "output/candump_log.hpp"
 
 namespace trainmouse::app {
 
@@ -214,31 +217,58 @@ std::vector<std::string> calibrationMismatches(const SequenceInfo& sequence,
 std::string replayCsvHeader() {
   return "t_ns,s_m,v_mps,heading_rad,yaw_rate_rps,var_s,var_v,var_heading,valid,standstill,"
          "mouse_dx_px,mouse_dy_px,sigma_z,frame,status,keyframe,keyframe_switched,gain,match_ratio,"
-         "pitch_rad,height_m,lateral_m,curvature_1pm,rail_rms_px,rail_points";
+         "pitch_rad,height_m,lateral_m,curvature_1pm,rail_rms_px,rail_points,"
+         "mouse_s_m,mouse_v_mps,mouse_valid,a_mps2,cov_sv,s_lower_m,s_upper_m,v_lower_mps,"
+         "v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,"
+         "var_yaw_rate";
 }
 
-std::string replayCsvRow(const mouse::OdometryEstimate& e) {
-  // Heading and yaw rate are not estimated yet: NaN (unknown), printed "nan".
-  const std::string unknown = formatNumber(std::numeric_limits<double>::quiet_NaN());
-  return fmt::format("{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                     e.t_ns, formatNumber(e.s_m), formatNumber(e.v_mps), unknown, unknown,
-                     formatNumber(e.var_s), formatNumber(e.var_v), unknown, e.valid ? 1 : 0,
-                     e.standstill ? 1 : 0, formatNumber(e.dx_px), formatNumber(e.dy_px),
-                     formatNumber(e.sigma_z), e.frame, csvField(e.status), e.keyframe,
-                     e.keyframe_switched ? 1 : 0, formatNumber(e.gain), formatNumber(e.match_ratio),
-                     formatNumber(e.pose.mount.pitch_rad), formatNumber(e.pose.mount.height_m),
-                     formatNumber(e.pose.mount.y_m), formatNumber(e.pose.curvature_1pm),
-                     formatNumber(e.pose.rms_px), e.pose.edge_points);
+std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
+  const mouse::OdometryEstimate& e = out.odometry;
+  const fusion::FusedEstimate& f = out.fused;
+  const NavigationReport& r = out.report;
+  std::string row = fmt::format(
+      "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}", f.t_ns,
+      formatNumber(f.s_m), formatNumber(f.v_mps), formatNumber(f.heading_rad),
+      formatNumber(f.yaw_rate_rps), formatNumber(f.var_s), formatNumber(f.var_v),
+      formatNumber(f.var_heading), r.valid ? 1 : 0, f.standstill ? 1 : 0, formatNumber(e.dx_px),
+      formatNumber(e.dy_px), formatNumber(e.sigma_z), e.frame, csvField(e.status), e.keyframe,
+      e.keyframe_switched ? 1 : 0, formatNumber(e.gain), formatNumber(e.match_ratio),
+      formatNumber(e.pose.mount.pitch_rad), formatNumber(e.pose.mount.height_m),
+      formatNumber(e.pose.mount.y_m), formatNumber(e.pose.curvature_1pm),
+      formatNumber(e.pose.rms_px), e.pose.edge_points);
+  row += fmt::format(",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}", formatNumber(e.s_m),
+                     formatNumber(e.v_mps), e.valid ? 1 : 0, formatNumber(f.a_mps2),
+                     formatNumber(f.cov_sv), formatNumber(f.s_lower_m), formatNumber(f.s_upper_m),
+                     formatNumber(f.v_lower_mps), formatNumber(f.v_upper_mps),
+                     f.chainage_absolute ? 1 : 0, static_cast<int>(r.direction),
+                     static_cast<int>(r.state), r.degraded_reasons, f.motion_start ? 1 : 0,
+                     formatNumber(f.scale_error), formatNumber(f.var_yaw_rate));
+  return row;
 }
 
-ReplayFrame replayFrame(const mouse::OdometryEstimate& e) {
+ReplayFrame replayFrame(const pipeline::NavigationStep::Output& out) {
+  const mouse::OdometryEstimate& e = out.odometry;
+  const fusion::FusedEstimate& fu = out.fused;
   ReplayFrame f;
   f.frame = e.frame;
   f.t_ns = e.t_ns;
-  f.s_m = e.s_m;
-  f.v_mps = e.v_mps;
-  f.valid = e.valid;
-  f.standstill = e.standstill;
+  f.s_m = fu.s_m;
+  f.v_mps = fu.v_mps;
+  f.valid = out.report.valid;
+  f.var_s = fu.var_s;
+  f.var_v = fu.var_v;
+  f.cov_sv = fu.cov_sv;
+  f.s_lower_m = fu.s_lower_m;
+  f.s_upper_m = fu.s_upper_m;
+  f.v_lower_mps = fu.v_lower_mps;
+  f.v_upper_mps = fu.v_upper_mps;
+  f.chainage_absolute = fu.chainage_absolute;
+  f.heading_rad = fu.heading_rad;
+  f.var_heading = fu.var_heading;
+  f.mouse_s_m = e.s_m;
+  f.mouse_valid = e.valid;
+  f.standstill = fu.standstill;
   f.pose_valid = e.pose.valid;
   f.pitch_rad = e.pose.mount.pitch_rad;
   f.height_m = e.pose.mount.height_m;
@@ -249,11 +279,73 @@ ReplayFrame replayFrame(const mouse::OdometryEstimate& e) {
   return f;
 }
 
+Expected<std::vector<fusion::PositionFix>> readFixes(const std::filesystem::path& path) {
+  const std::string name = path.string();
+  std::ifstream in(path);
+  if (!in) return fail(fmt::format("{}: cannot be opened: {}", name, std::strerror(errno)));
+  std::string line;
+  std::vector<fusion::PositionFix> fixes;
+  int number = 0;
+  bool with_id = false;
+  while (std::getline(in, line)) {
+    ++number;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    const auto split = splitCsvLine(line);
+    const std::vector<std::string> cells(split.begin(), split.end());
+    if (number == 1) {
+      with_id = line == "t_ns,s_m,sigma_m,tag_id";
+      if (!with_id && line != "t_ns,s_m,sigma_m")
+        return fail(
+            fmt::format("{}:1: header must be t_ns,s_m,sigma_m[,tag_id], got '{}'", name, line));
+      continue;
+    }
+    if (line.empty()) continue;
+    const std::size_t want = with_id ? 4 : 3;
+    if (cells.size() != want)
+      return fail(
+          fmt::format("{}:{}: expected {} columns, got {}", name, number, want, cells.size()));
+    fusion::PositionFix fix;
+    char* end = nullptr;
+    errno = 0;
+    const long long t = std::strtoll(cells[0].c_str(), &end, 10);
+    if (cells[0].empty() || *end != '\0' || errno != 0 || t < 0)
+      return fail(fmt::format("{}:{}: t_ns: expected a non-negative integer, got '{}'", name,
+                              number, cells[0]));
+    fix.t_ns = t;
+    const auto s_m = parseDouble(cells[1]);
+    if (!s_m || !std::isfinite(*s_m))
+      return fail(
+          fmt::format("{}:{}: s_m: expected a finite number, got '{}'", name, number, cells[1]));
+    const auto sigma = parseDouble(cells[2]);
+    if (!sigma || !(*sigma > 0.0) || !std::isfinite(*sigma))
+      return fail(
+          fmt::format("{}:{}: sigma_m: expected a number > 0, got '{}'", name, number, cells[2]));
+    fix.s_m = *s_m;
+    fix.var_s = *sigma * *sigma;
+    if (with_id) {
+      errno = 0;
+      const long id = std::strtol(cells[3].c_str(), &end, 10);
+      if (cells[3].empty() || *end != '\0' || errno != 0 || id < 0 || id > 2147483647)
+        return fail(fmt::format("{}:{}: tag_id: expected a non-negative integer, got '{}'", name,
+                                number, cells[3]));
+      fix.tag_id = static_cast<std::int32_t>(id);
+    }
+    if (!fixes.empty() && fix.t_ns <= fixes.back().t_ns)
+      return fail(fmt::format("{}:{}: t_ns: must increase, {} follows {}", name, number, fix.t_ns,
+                              fixes.back().t_ns));
+    fixes.push_back(fix);
+  }
+  if (number == 0) return fail(fmt::format("{}: empty (no header)", name));
+  return fixes;
+}
+
 ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in_sequence,
                               const std::vector<ReplayFrame>& frames,
                               const mouse::OdometryCounters& counters,
+                              const fusion::FusionCounters& fusion_counters,
                               const std::optional<GroundTruth>& truth, const Mount& config_mount) {
   ReplaySummary s;
+  s.fusion_counters = fusion_counters;
   s.sequence = sequence;
   s.frames_in_sequence = frames_in_sequence;
   s.frames_processed = frames.size();
@@ -305,7 +397,13 @@ ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in
   const auto bounce_col = column("bounce_m");
   s.has_suspension_truth = pitch_col && bounce_col;
 
-  double speed_sq = 0.0, pitch_sq = 0.0, height_sq = 0.0;
+  double speed_sq = 0.0, pitch_sq = 0.0, height_sq = 0.0, heading_sq = 0.0;
+  std::size_t heading_frames = 0;
+  const boost::math::chi_squared chi1(1.0), chi2(2.0);
+  const double lo1 = boost::math::quantile(chi1, 0.025), hi1 = boost::math::quantile(chi1, 0.975);
+  const double lo2 = boost::math::quantile(chi2, 0.025), hi2 = boost::math::quantile(chi2, 0.975);
+  std::size_t in_s = 0, in_v = 0, in_sv = 0, cover_s = 0, cover_v = 0;
+  double sum_s = 0.0, sum_v = 0.0, sum_sv = 0.0;
   const GroundTruthRow* previous_row = nullptr;
   const ReplayFrame* previous_frame = nullptr;
   for (const auto& f : frames) {
@@ -316,7 +414,8 @@ ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in
     }
     ++s.truth_frames;
     const double d = row->s_m - first->s_m;
-    const double e = f.s_m - d;
+    const double e = f.s_m - (f.chainage_absolute ? row->s_m : d);
+    s.mouse_final_error_m = f.mouse_s_m - d;
     s.distance_m = d;
     s.final_error_m = e;
     const double ratio = 100.0 * std::abs(e) / (std::abs(d) + kErrorRatioOffsetM);
@@ -326,9 +425,32 @@ ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in
     }
     if (f.valid) {  // an invalid frame has no speed to compare (e.g. the first frame)
       ++s.speed_frames;
-      const double dv_kmh = (f.v_mps - row->v_mps) * 3.6;
+      const double dv = f.v_mps - row->v_mps;
+      const double dv_kmh = dv * 3.6;
       speed_sq += dv_kmh * dv_kmh;
       s.speed_max_error_kmh = std::max(s.speed_max_error_kmh, std::abs(dv_kmh));
+      // Honesty: the covariance against the actual error.
+      const double det = f.var_s * f.var_v - f.cov_sv * f.cov_sv;
+      if (f.var_s > 0.0 && f.var_v > 0.0 && det > 0.0) {
+        ++s.nees_frames;
+        const double ns = e * e / f.var_s, nv = dv * dv / f.var_v;
+        const double nsv = (f.var_v * e * e - 2.0 * f.cov_sv * e * dv + f.var_s * dv * dv) / det;
+        sum_s += ns;
+        sum_v += nv;
+        sum_sv += nsv;
+        in_s += ns >= lo1 && ns <= hi1;
+        in_v += nv >= lo1 && nv <= hi1;
+        in_sv += nsv >= lo2 && nsv <= hi2;
+      }
+      const double s_true = f.chainage_absolute ? row->s_m : d;
+      cover_s += s_true >= f.s_lower_m && s_true <= f.s_upper_m;
+      cover_v += row->v_mps >= f.v_lower_mps && row->v_mps <= f.v_upper_mps;
+      const double envelope = 5.0 + 0.05 * std::abs(d);
+      s.max_bound_envelope_ratio =
+          std::max(s.max_bound_envelope_ratio, 0.5 * (f.s_upper_m - f.s_lower_m) / envelope);
+      const double dh = f.heading_rad - (row->heading_rad - first->heading_rad);
+      heading_sq += dh * dh;
+      ++heading_frames;
     }
     if (s.has_suspension_truth && f.pose_valid) {
       ++s.pose_frames;
@@ -347,7 +469,21 @@ ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in
   }
   s.final_error_percent = s.distance_m != 0.0 ? 100.0 * s.final_error_m / s.distance_m
                                               : std::numeric_limits<double>::quiet_NaN();
-  if (s.speed_frames > 0) s.speed_rms_error_kmh = std::sqrt(speed_sq / s.speed_frames);
+  if (s.speed_frames > 0) {
+    s.speed_rms_error_kmh = std::sqrt(speed_sq / s.speed_frames);
+    s.s_bounds_cover = static_cast<double>(cover_s) / s.speed_frames;
+    s.v_bounds_cover = static_cast<double>(cover_v) / s.speed_frames;
+  }
+  if (heading_frames > 0) s.heading_rms_error_mrad = 1e3 * std::sqrt(heading_sq / heading_frames);
+  if (s.nees_frames > 0) {
+    const double n = static_cast<double>(s.nees_frames);
+    s.nees_s_inside = in_s / n;
+    s.nees_v_inside = in_v / n;
+    s.nees_sv_inside = in_sv / n;
+    s.nees_s_mean = sum_s / n;
+    s.nees_v_mean = sum_v / n;
+    s.nees_sv_mean = sum_sv / n;
+  }
   if (s.pose_frames > 0) {
     s.pitch_rms_error_mrad = 1e3 * std::sqrt(pitch_sq / s.pose_frames);
     s.height_rms_error_mm = 1e3 * std::sqrt(height_sq / s.pose_frames);
@@ -367,6 +503,13 @@ std::string formatReplaySummary(const ReplaySummary& s) {
       "frame gaps: {}\n",
       s.counters.keyframe_switches, s.counters.wide_searches, s.counters.ambiguous,
       s.counters.pose_failures, s.counters.gaps);
+  const auto& fc = s.fusion_counters;
+  out += fmt::format(
+      "fusion: shifts accepted {}, rejected {}, missing {}; standstill updates {} (rejected {}); "
+      "curvature updates {} (rejected {}); fixes accepted {}, rejected {}, late {}, dropped {}\n",
+      fc.shifts_accepted, fc.shifts_rejected, fc.shifts_missing, fc.standstill_accepted,
+      fc.standstill_rejected, fc.curvature_accepted, fc.curvature_rejected, fc.fixes_accepted,
+      fc.fixes_rejected, fc.fixes_late, fc.fixes_dropped);
   if (!s.has_truth) {
     out += "ground truth: none\n";
   } else {
@@ -376,11 +519,24 @@ std::string formatReplaySummary(const ReplaySummary& s) {
                        signedNumber(s.final_error_m, 4), signedNumber(s.final_error_percent, 4));
     out += fmt::format("  max |error| / (distance + 20 m): {:.4f} % (at {:.1f} m)\n",
                        s.max_error_ratio_percent, s.max_error_ratio_at_m);
-    if (s.speed_frames > 0)
+    out += fmt::format("  correlator alone: final distance error {} m\n",
+                       signedNumber(s.mouse_final_error_m, 4));
+    if (s.speed_frames > 0) {
       out += fmt::format("  speed error: rms {:.3f} km/h, max {:.3f} km/h ({} valid frames)\n",
                          s.speed_rms_error_kmh, s.speed_max_error_kmh, s.speed_frames);
-    else
+      out += fmt::format(
+          "  NEES inside 95 % chi-square: s {:.1f} %, v {:.1f} %, (s,v) {:.1f} % ({} frames); "
+          "means {:.2f}, {:.2f}, {:.2f} (honest: 1, 1, 2)\n",
+          100.0 * s.nees_s_inside, 100.0 * s.nees_v_inside, 100.0 * s.nees_sv_inside, s.nees_frames,
+          s.nees_s_mean, s.nees_v_mean, s.nees_sv_mean);
+      out += fmt::format(
+          "  bounds contain the truth: s {:.2f} %, v {:.2f} %; widest s bound {:.4f} of the "
+          "ETCS envelope (5 m + 5 %)\n",
+          100.0 * s.s_bounds_cover, 100.0 * s.v_bounds_cover, s.max_bound_envelope_ratio);
+      out += fmt::format("  heading error: rms {:.3f} mrad\n", s.heading_rms_error_mrad);
+    } else {
       out += "  speed error: no valid frame\n";
+    }
     if (s.has_suspension_truth) {
       if (s.pose_frames > 0)
         out += fmt::format(
@@ -419,10 +575,28 @@ int runReplay(const Config& config, const ReplayOptions& o) {
     for (const auto& m : mismatches) std::fprintf(stderr, "trainmouse replay: %s\n", m.c_str());
     return kExitBadInput;
   }
-  auto odometer = mouse::TrackOdometer::create(config);
-  if (!odometer) {
-    std::fprintf(stderr, "trainmouse replay: %s\n", odometer.error().message.c_str());
+  auto step = pipeline::NavigationStep::create(config);
+  if (!step) {
+    std::fprintf(stderr, "trainmouse replay: %s\n", step.error().message.c_str());
     return kExitBadInput;
+  }
+  std::vector<fusion::PositionFix> fixes;
+  if (!o.fixes.empty()) {
+    auto f = readFixes(o.fixes);
+    if (!f) {
+      std::fprintf(stderr, "trainmouse replay: %s\n", f.error().message.c_str());
+      return kExitBadInput;
+    }
+    fixes = std::move(*f);
+  }
+  std::optional<CandumpWriter> can_log;
+  if (!o.can_log.empty()) {
+    auto w = CandumpWriter::open(o.can_log, config.can.interface);
+    if (!w) {
+      std::fprintf(stderr, "trainmouse replay: %s\n", w.error().message.c_str());
+      return kExitBadInput;
+    }
+    can_log.emplace(std::move(*w));
   }
   CsvFile csv;
   if (auto r = csv.open(o.output); !r) {
@@ -446,6 +620,7 @@ int runReplay(const Config& config, const ReplayOptions& o) {
 
   std::vector<ReplayFrame> frames;
   frames.reserve(n);
+  std::size_t next_fix = 0;
   std::optional<Error> failure;
   auto r = csv.writeLine(replayCsvHeader());
   if (!r) failure = r.error();
@@ -456,12 +631,27 @@ int runReplay(const Config& config, const ReplayOptions& o) {
       failure = image.error();
       break;
     }
-    const mouse::OdometryEstimate e = odometer->process(entries[i].frame, entries[i].t_ns, *image);
-    if (auto w = csv.writeLine(replayCsvRow(e)); !w) {
+    // A fix reaches the fusion with the first track frame captured after it, as a tag thread
+    // that keeps up would deliver it; the fusion applies it at its capture time after the lag.
+    while (next_fix < fixes.size() && fixes[next_fix].t_ns <= entries[i].t_ns)
+      step->addFix(fixes[next_fix++]);
+    const auto& out = step->process(entries[i].frame, entries[i].t_ns, *image);
+    const mouse::OdometryEstimate& e = out.odometry;
+    if (auto w = csv.writeLine(replayCsvRow(out)); !w) {
       failure = w.error();
       break;
     }
-    frames.push_back(replayFrame(e));
+    if (can_log) {
+      // Stamped with the capture time: the log is as deterministic as the CSV.
+      for (const CanFrame& frame : out.frames) {
+        if (auto w = can_log->write(frame, out.report.t_ns); !w) {
+          failure = w.error();
+          break;
+        }
+      }
+      if (failure) break;
+    }
+    frames.push_back(replayFrame(out));
     if (progress) {
       const auto now = Clock::now();
       if (seconds(now - last_progress) >= 0.5 || i + 1 == n) {
@@ -479,9 +669,12 @@ int runReplay(const Config& config, const ReplayOptions& o) {
 
   // Close even after a failed frame: the rows written so far stay a valid CSV.
   if (auto c = csv.close(); !c && !failure) failure = c.error();
+  if (can_log)
+    if (auto c = can_log->close(); !c && !failure) failure = c.error();
 
-  ReplaySummary summary = summarizeReplay(o.sequence.string(), n, frames, odometer->counters(),
-                                          reader->groundTruth(), config.track.model.mount);
+  ReplaySummary summary =
+      summarizeReplay(o.sequence.string(), n, frames, step->odometer().counters(),
+                      step->fusion().counters(), reader->groundTruth(), config.track.model.mount);
   summary.wall_seconds = wall;
   std::fputs(formatReplaySummary(summary).c_str(), stdout);
   std::fflush(stdout);

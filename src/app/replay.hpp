@@ -1,8 +1,10 @@
 #pragma once
-// `trainmouse replay`: runs the Train Mouse odometer over a recorded or rendered sequence, frame
-// by frame and strictly in order, writes one CSV row per processed frame (FORMATS.md section 2
-// plus diagnostic columns) and summarises the run against the ground truth when there is one.
-// The same sequence and config give byte-identical CSV files, whatever the number of threads.
+// `trainmouse replay`: runs the navigation (the Train Mouse and the fusion, the daemon's own
+// pipeline step) over a recorded or rendered sequence, frame by frame and strictly in order,
+// writes one CSV row per processed frame (FORMATS.md section 2 plus diagnostic columns), the
+// CAN frames it would send (candump -L), and summarises the run against the ground truth when
+// there is one, with the honesty of its covariance (NEES) and of its bounds.
+// The same sequence and config give byte-identical CSV and CAN logs, whatever the thread count.
 #include <cstdint>
 #include <filesystem>
 #include <optional>
@@ -11,16 +13,25 @@
 
 #include "core/config.hpp"
 #include "core/sequence.hpp"
+#include "fusion/navigation_fusion.hpp"
 #include "mouse/track_odometer.hpp"
+#include "pipeline/navigation_step.hpp"
 
 namespace trainmouse::app {
 
 struct ReplayOptions {
   std::filesystem::path sequence;
-  std::filesystem::path output;  // CSV file
-  int threads = 1;               // 1..64: OpenCV threads; > 1 also decodes PNGs ahead
-  bool quiet = false;            // no progress line
+  std::filesystem::path output;   // CSV file
+  int threads = 1;                // 1..64: OpenCV threads; > 1 also decodes PNGs ahead
+  bool quiet = false;             // no progress line
+  std::filesystem::path can_log;  // candump -L file of the CAN frames; empty: none
+  std::filesystem::path fixes;    // position fixes CSV (t_ns,s_m,sigma_m[,tag_id]); empty: none
 };
+
+// Position fixes from a file (e.g. surveyed references logged on a test run), validated: a
+// header t_ns,s_m,sigma_m[,tag_id], strictly increasing t_ns, finite s_m, sigma_m > 0; every
+// error names file:line and the column.
+Expected<std::vector<fusion::PositionFix>> readFixes(const std::filesystem::path& path);
 
 // Every field of the sequence's track camera (and the gauge) that differs from the config's,
 // one message per field naming both files, the key and both values. Empty: they match.
@@ -31,15 +42,21 @@ std::vector<std::string> calibrationMismatches(const SequenceInfo& sequence,
 
 // The CSV header and one row (no trailing newline in either).
 std::string replayCsvHeader();
-std::string replayCsvRow(const mouse::OdometryEstimate& e);
+std::string replayCsvRow(const pipeline::NavigationStep::Output& out);
 
 // What the summary needs of one processed frame.
 struct ReplayFrame {
   std::int64_t frame = 0;
   std::int64_t t_ns = 0;
-  double s_m = 0.0;
+  double s_m = 0.0;  // fused
   double v_mps = 0.0;
   bool valid = false;
+  double var_s = 0.0, var_v = 0.0, cov_sv = 0.0;
+  double s_lower_m = 0.0, s_upper_m = 0.0, v_lower_mps = 0.0, v_upper_mps = 0.0;
+  bool chainage_absolute = false;
+  double heading_rad = 0.0, var_heading = 0.0;
+  double mouse_s_m = 0.0;  // the correlator alone
+  bool mouse_valid = false;
   bool standstill = false;
   bool pose_valid = false;
   double pitch_rad = 0.0;  // camera pitch over the rails (estimate.pose.mount)
@@ -47,7 +64,7 @@ struct ReplayFrame {
   std::int64_t time_total_ns = 0, time_pose_ns = 0, time_rectify_ns = 0, time_match_ns = 0;
 };
 
-ReplayFrame replayFrame(const mouse::OdometryEstimate& e);
+ReplayFrame replayFrame(const pipeline::NavigationStep::Output& out);
 
 struct ReplaySummary {
   std::string sequence;
@@ -58,6 +75,7 @@ struct ReplaySummary {
   double valid_percent = 0.0;
   std::size_t standstill_frames = 0;
   mouse::OdometryCounters counters;
+  fusion::FusionCounters fusion_counters;
 
   // Against the ground truth (rows matched to frames by t_ns). Distance d = truth s_m minus the
   // truth s_m of the first processed frame; error e = estimated s_m - d.
@@ -71,6 +89,19 @@ struct ReplaySummary {
   std::size_t speed_frames = 0;          // matched frames that are valid
   double speed_rms_error_kmh = 0.0;      // rms of (v_est - v_true) over those
   double speed_max_error_kmh = 0.0;      // max |v_est - v_true| over those
+  double mouse_final_error_m = 0.0;      // the correlator alone, at the last matched frame
+  // Honesty of the fused covariance, over valid matched frames: the normalised estimation
+  // error squared of s (1 dof), v (1 dof) and (s, v) (2 dof), the fraction of frames inside
+  // the two-sided 95 % chi-square interval, and the means (1, 1 and 2 when honest).
+  std::size_t nees_frames = 0;
+  double nees_s_inside = 0.0, nees_v_inside = 0.0, nees_sv_inside = 0.0;
+  double nees_s_mean = 0.0, nees_v_mean = 0.0, nees_sv_mean = 0.0;
+  // Fraction of valid matched frames whose bounds contain the truth.
+  double s_bounds_cover = 0.0, v_bounds_cover = 0.0;
+  // Largest bound half-width over the ETCS envelope 5 m + 5 % of the distance.
+  double max_bound_envelope_ratio = 0.0;
+  // Heading against the truth's heading change since the first frame, when it has one.
+  double heading_rms_error_mrad = 0.0;
   // When the truth has body_pitch_rad and bounce_m: over frames with a valid rail pose.
   bool has_suspension_truth = false;
   std::size_t pose_frames = 0;
@@ -92,6 +123,7 @@ struct ReplaySummary {
 ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in_sequence,
                               const std::vector<ReplayFrame>& frames,
                               const mouse::OdometryCounters& counters,
+                              const fusion::FusionCounters& fusion_counters,
                               const std::optional<GroundTruth>& truth, const Mount& config_mount);
 std::string formatReplaySummary(const ReplaySummary& s);
 

@@ -1,0 +1,106 @@
+#include "pipeline/navigation_step.hpp"
+
+#include <cmath>
+
+namespace trainmouse::pipeline {
+
+fusion::CorrelatorObservation correlatorObservation(const mouse::OdometryEstimate& e) {
+  fusion::CorrelatorObservation o;
+  o.frame = e.frame;
+  o.t_ns = e.t_ns;
+  // Only shifts that passed every check of the odometer (rail pose, plausibility) are used.
+  o.has_shift = e.valid && std::isfinite(e.shift_m) && e.var_shift > 0.0;
+  if (o.has_shift) {
+    o.shift_m = e.shift_m;
+    o.var_shift = e.var_shift;
+    o.shift_keyframe = e.shift_keyframe;
+  }
+  o.keyframe = e.keyframe;
+  o.standstill = e.valid && e.standstill;
+  o.motion_start = e.motion_start;
+  o.has_curvature = e.valid && e.pose.valid && e.pose.curvature_var > 0.0;
+  o.curvature_1pm = e.pose.curvature_1pm;
+  o.curvature_var = e.pose.curvature_var;
+  return o;
+}
+
+Expected<NavigationStep> NavigationStep::create(const Config& config) {
+  auto odometer = mouse::TrackOdometer::create(config);
+  if (!odometer) return std::unexpected(odometer.error());
+  auto fusion = fusion::NavigationFusion::create(config.fusion);
+  if (!fusion) return std::unexpected(fusion.error());
+  return NavigationStep(std::move(*odometer), std::move(*fusion));
+}
+
+NavigationStep::NavigationStep(mouse::TrackOdometer odometer, fusion::NavigationFusion fusion)
+    : odometer_(std::move(odometer)), fusion_(std::move(fusion)) {}
+
+const NavigationStep::Output& NavigationStep::process(std::int64_t frame, std::int64_t t_ns,
+                                                      const cv::Mat& image,
+                                                      const LoopHealth& health) {
+  bool dropped_now = false;
+  if (started_ && frame > last_frame_ + 1) {
+    frame_drops_ += static_cast<std::uint32_t>(frame - last_frame_ - 1);
+    dropped_now = true;
+  }
+  started_ = true;
+  last_frame_ = frame;
+  out_.odometry = odometer_.process(frame, t_ns, image);
+  out_.fused = fusion_.process(correlatorObservation(out_.odometry));
+  out_.report = makeReport(out_.fused, health, dropped_now);
+  out_.frames = encoder_.encode(out_.report);
+  return out_;
+}
+
+NavigationReport NavigationStep::makeReport(const fusion::FusedEstimate& f,
+                                            const LoopHealth& health, bool dropped_now) {
+  NavigationReport r;
+  r.t_ns = f.t_ns;
+  r.s_m = f.s_m;
+  r.v_mps = f.v_mps;
+  r.a_mps2 = f.a_mps2;
+  r.heading_rad = f.heading_rad;
+  r.yaw_rate_rps = f.yaw_rate_rps;
+  r.s_lower_m = f.s_lower_m;
+  r.s_upper_m = f.s_upper_m;
+  r.v_lower_mps = f.v_lower_mps;
+  r.v_upper_mps = f.v_upper_mps;
+  r.sigma_s_m = std::sqrt(std::max(0.0, f.var_s));
+  r.sigma_v_mps = std::sqrt(std::max(0.0, f.var_v));
+  r.sigma_heading_rad = std::sqrt(std::max(0.0, f.var_heading));
+  const double denom = std::sqrt(f.var_s * f.var_v);
+  r.rho_sv = denom > 0.0 ? std::clamp(f.cov_sv / denom, -1.0, 1.0) : 0.0;
+  r.standstill = f.standstill;
+  r.motion_start = f.motion_start;
+  r.chainage_absolute = f.chainage_absolute;
+  r.direction = f.direction == fusion::Direction::forward   ? TravelDirection::forward
+                : f.direction == fusion::Direction::reverse ? TravelDirection::reverse
+                                                            : TravelDirection::unknown;
+  std::uint16_t reasons = degraded_none;
+  if (f.correlator_missing || f.dead_reckoning_too_long) reasons |= degraded_correlator_missing;
+  if (f.correlator_rejected) reasons |= degraded_correlator_rejected;
+  if (f.fix_rejected) reasons |= degraded_tag_fix_rejected;
+  if (!f.chainage_absolute) reasons |= degraded_no_absolute_fix;
+  if (f.bounds_too_wide) reasons |= degraded_bounds_too_wide;
+  if (dropped_now) reasons |= degraded_camera_drops;
+  if (health.deadline_missed_now) reasons |= degraded_deadline_miss;
+  if (health.can_tx_trouble_now) reasons |= degraded_can_tx;
+  if (health.camera_stalled) reasons |= degraded_camera_stalled;
+  r.degraded_reasons = reasons;
+  r.valid = f.valid && !health.camera_stalled;
+  ever_valid_ = ever_valid_ || r.valid;
+  // A relative chainage is what the run has until a tag is seen: shown, but not a fault.
+  const bool faults = (reasons & ~degraded_no_absolute_fix) != 0;
+  r.state = !ever_valid_           ? HealthState::starting
+            : (r.valid && !faults) ? HealthState::running
+                                   : HealthState::degraded;
+  r.tag_fix_age_ns = f.last_fix_t_ns >= 0 ? f.t_ns - f.last_fix_t_ns : -1;
+  r.frame_drops = frame_drops_ + health.ring_drops;
+  r.deadline_misses = health.deadline_misses;
+  r.gate_rejections = static_cast<std::uint32_t>(fusion_.counters().rejections());
+  r.can_tx_drops = health.can_tx_drops;
+  r.latency_ns = health.latency_ns;
+  return r;
+}
+
+}  // namespace trainmouse::pipeline
