@@ -140,10 +140,15 @@ fusion:
                            # (> 0). Raise it for lines with frequent hard braking
   yaw_accel_psd: 1.0e-6    # process noise of the yaw rate, (rad/s^2)^2/Hz (> 0): how fast the
                            # curvature under the train can change (transition curves)
-  distance_scale_sigma: 2.0e-4  # relative 1-sigma error of the correlator's distance scale
+  distance_scale_sigma: 1.0e-4  # relative 1-sigma error of the correlator's distance scale
                            # (0 .. 0.1): the scale comes from the track gauge seen in the image,
                            # so the gauge's tolerance on the line (mm / 1435) belongs here.
-                           # 2e-4 fits the simulator's exact gauge; a worn line may need 2e-3
+                           # 1e-4 fits the simulator's exact gauge (its runs show 0.3e-4 ..
+                           # 1.2e-4); a line with +-3 mm gauge tolerance needs 2e-3
+  shift_bias_sigma: 3.0e-4 # m (0 .. 0.1): the part of the correlator's error that every frame
+                           # matched against one keyframe shares (sub-pixel bias of that scene,
+                           # the keyframe's own rail pose), so that it does not average away.
+                           # Measured at rest on the simulator: 0.3 - 0.4 mm
   gate_probability: 0.999  # Mahalanobis gate: measurements outside this probability are
                            # rejected, (0, 1)
   tag_lag_frames: 6        # tag fixes enter the filter this many loop frames after their

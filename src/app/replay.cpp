@@ -505,11 +505,12 @@ std::string formatReplaySummary(const ReplaySummary& s) {
       s.counters.pose_failures, s.counters.gaps);
   const auto& fc = s.fusion_counters;
   out += fmt::format(
-      "fusion: shifts accepted {}, rejected {}, missing {}; standstill updates {} (rejected {}); "
+      "fusion: shifts accepted {}, rejected {}, missing {} (manoeuvres {}); standstill updates {} "
+      "(rejected {}); "
       "curvature updates {} (rejected {}); fixes accepted {}, rejected {}, late {}, dropped {}\n",
-      fc.shifts_accepted, fc.shifts_rejected, fc.shifts_missing, fc.standstill_accepted,
-      fc.standstill_rejected, fc.curvature_accepted, fc.curvature_rejected, fc.fixes_accepted,
-      fc.fixes_rejected, fc.fixes_late, fc.fixes_dropped);
+      fc.shifts_accepted, fc.shifts_rejected, fc.shifts_missing, fc.manoeuvres,
+      fc.standstill_accepted, fc.standstill_rejected, fc.curvature_accepted, fc.curvature_rejected,
+      fc.fixes_accepted, fc.fixes_rejected, fc.fixes_late, fc.fixes_dropped);
   if (!s.has_truth) {
     out += "ground truth: none\n";
   } else {

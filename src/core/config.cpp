@@ -225,6 +225,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.yaw_accel_psd = m.number("yaw_accel_psd", p.yaw_accel_psd, Range::positive());
     p.distance_scale_sigma =
         m.number("distance_scale_sigma", p.distance_scale_sigma, Range::closed(0.0, 0.1));
+    p.shift_bias_sigma = m.number("shift_bias_sigma", p.shift_bias_sigma, Range::closed(0.0, 0.1));
     p.gate_probability = m.number("gate_probability", p.gate_probability, openInterval(0.0, 1.0));
     p.tag_lag_frames = integerIn(m, "tag_lag_frames", p.tag_lag_frames, 0, 600);
     p.confidence = m.number("confidence", p.confidence, openInterval(0.5, 1.0));

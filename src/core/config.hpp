@@ -66,7 +66,8 @@ struct TagParams {
 struct FusionParams {
   double jerk_psd = 0.5;                  // process noise, (m/s^3)^2 / Hz
   double yaw_accel_psd = 1e-6;            // process noise of the yaw rate, (rad/s^2)^2 / Hz
-  double distance_scale_sigma = 2e-4;     // relative 1-sigma error of the correlator's scale
+  double distance_scale_sigma = 1e-4;     // relative 1-sigma error of the correlator's scale
+  double shift_bias_sigma = 3e-4;         // m, error shared by all shifts against one keyframe
   double gate_probability = 0.999;        // Mahalanobis gate
   int tag_lag_frames = 6;                 // fixed lag at which tag fixes enter the filter
   double confidence = 0.9999;             // for the over/under-reading bounds of s

@@ -18,7 +18,14 @@ namespace {
 constexpr double kPriorSpeedSigma = 50.0;       // m/s, above any train
 constexpr double kPriorAccelSigma = 1.5;        // m/s^2, emergency braking
 constexpr double kPriorYawRateSigma = 0.05;     // rad/s, a 200 m curve at 36 km/h
-constexpr double kStandstillAccelSigma = 0.02;  // m/s^2 at rest
+constexpr double kStandstillAccelSigma = 0.05;  // m/s^2 at rest
+// Frames of rest that must follow a frame before its zero-velocity update: the correlator's
+// standstill band (2.5 mm) is left within 15 frames by any start above 0.08 m/s^2.
+constexpr int kStandstillLagFrames = 15;
+// The manoeuvre allowed before a shift is rejected: white jerk of this PSD over this time,
+// i.e. an acceleration change of sqrt(psd * seconds) = 1.5 m/s^2 within 0.1 s.
+constexpr double kManoeuvreJerkPsd = 22.5;
+constexpr double kManoeuvreSeconds = 0.1;
 // Yaw rate from the curvature seen ahead: it leads the vehicle by the look-ahead distance, so
 // in a transition curve it is wrong by (dkappa/ds) * lookahead; 1e-4 1/m covers a 300 m curve
 // entered over 60 m seen 10 m ahead.
@@ -47,7 +54,8 @@ Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params) 
     return fail(
         fmt::format("fusion.tag_lag_frames: must be in 0 .. 600, got {}", params.tag_lag_frames));
   if (!(params.jerk_psd > 0.0) || !(params.yaw_accel_psd > 0.0) ||
-      !(params.standstill_speed_sigma > 0.0) || !(params.distance_scale_sigma >= 0.0))
+      !(params.standstill_speed_sigma > 0.0) || !(params.distance_scale_sigma >= 0.0) ||
+      !(params.shift_bias_sigma >= 0.0))
     return fail("fusion: process noise, standstill sigma and scale sigma must be positive");
   return NavigationFusion(params);
 }
@@ -59,7 +67,8 @@ NavigationFusion::NavigationFusion(const FusionParams& params) : params_(params)
   gate2_ = boost::math::quantile(boost::math::chi_squared(2.0), params.gate_probability);
   bound_z_ =
       boost::math::quantile(boost::math::normal(0.0, 1.0), 1.0 - 0.5 * (1.0 - params.confidence));
-  history_.resize(static_cast<std::size_t>(params.tag_lag_frames) + 2);
+  history_.resize(static_cast<std::size_t>(std::max(params.tag_lag_frames, kStandstillLagFrames)) +
+                  2);
   pending_.reserve(kFixQueue);
 }
 
@@ -70,6 +79,7 @@ void NavigationFusion::initialise(const CorrelatorObservation& obs) {
   P(kA, kA) = kPriorAccelSigma * kPriorAccelSigma;
   P(kYawRate, kYawRate) = kPriorYawRateSigma * kPriorYawRateSigma;
   P(kScale, kScale) = params_.distance_scale_sigma * params_.distance_scale_sigma;
+  P(kShiftBias, kShiftBias) = params_.shift_bias_sigma * params_.shift_bias_sigma;
   filter_.reset(obs.t_ns, x, P);
   clone_frame_ = obs.keyframe;
   initialised_ = true;
@@ -108,9 +118,37 @@ FusedEstimate NavigationFusion::process(const CorrelatorObservation& obs) {
   step.before = filter_;
   step.clone_frame_before = clone_frame_;
   step.fix_count = 0;
+  step.zupt = ZuptUse::none;
   runStep(step, true);
+  confirmStandstill(index);
   applyDueFixes(index);
   return makeEstimate(obs);
+}
+
+void NavigationFusion::confirmStandstill(std::int64_t current) {
+  // The correlator calls the train at rest while it stays inside a band of a few millimetres,
+  // so it still says "at rest" for some frames after the train has started. A zero-velocity
+  // update is therefore applied to a frame only once the frames after it, for the lag, were
+  // at rest as well: then to that frame's capture time, through the history.
+  const std::int64_t target = current - kStandstillLagFrames;
+  Step* t = stepAt(target);
+  if (!t || t->zupt != ZuptUse::none) return;
+  for (std::int64_t j = target; j <= current; ++j)
+    if (!stepAt(j)->obs.standstill) return;
+  t->zupt = ZuptUse::decide;
+  filter_ = t->before;
+  clone_frame_ = t->clone_frame_before;
+  runStep(*t, false);
+  rerunAfter(target, current);
+}
+
+void NavigationFusion::rerunAfter(std::int64_t first, std::int64_t current) {
+  for (std::int64_t j = first + 1; j <= current; ++j) {
+    Step* later = stepAt(j);
+    later->before = filter_;
+    later->clone_frame_before = clone_frame_;
+    runStep(*later, false);
+  }
 }
 
 void NavigationFusion::runStep(Step& step, bool first) {
@@ -129,9 +167,24 @@ void NavigationFusion::runStep(Step& step, bool first) {
     H(0, kS) = 1.0 + k;
     H(0, kKeyframeS) = -(1.0 + k);
     H(0, kScale) = d;
-    const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d);
+    H(0, kShiftBias) = 1.0;
+    const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d - x(kShiftBias));
     const Eigen::Matrix<double, 1, 1> R(obs.var_shift);
-    const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
+    UpdateResult r = filter_.update<1>(H, y, R, gate1_, true);
+    if (!r.accepted) {
+      // A train may change its acceleration faster than the steady jerk model allows (traction
+      // cutting in, brakes applied): before calling the shift wrong, allow that manoeuvre and
+      // try once more. A correlator mismatch is a texture period off (centimetres), far
+      // outside what the manoeuvre admits.
+      const TrainMotionFilter steady = filter_;
+      filter_.addManoeuvre(kManoeuvreJerkPsd, kManoeuvreSeconds);
+      r = filter_.update<1>(H, y, R, gate1_, true);
+      if (r.accepted) {
+        if (first) ++counters_.manoeuvres;
+      } else {
+        filter_ = steady;  // a rejected shift leaves no trace, not even the widened covariance
+      }
+    }
     if (first) {
       shift_missing_run_ = 0;
       if (r.accepted) {
@@ -153,7 +206,7 @@ void NavigationFusion::runStep(Step& step, bool first) {
     shift_accepted_run_ = 0;
   }
 
-  if (obs.standstill) {
+  if (step.zupt == ZuptUse::decide || step.zupt == ZuptUse::apply) {
     MeasurementMatrix<2> H = MeasurementMatrix<2>::Zero();
     H(0, kV) = 1.0;
     H(1, kA) = 1.0;
@@ -161,8 +214,13 @@ void NavigationFusion::runStep(Step& step, bool first) {
     Eigen::Matrix2d R = Eigen::Matrix2d::Zero();
     R(0, 0) = params_.standstill_speed_sigma * params_.standstill_speed_sigma;
     R(1, 1) = kStandstillAccelSigma * kStandstillAccelSigma;
-    const UpdateResult r = filter_.update<2>(H, y, R, gate2_);
-    if (first) ++(r.accepted ? counters_.standstill_accepted : counters_.standstill_rejected);
+    const bool decide = step.zupt == ZuptUse::decide;
+    const UpdateResult r =
+        filter_.update<2>(H, y, R, decide ? gate2_ : std::numeric_limits<double>::infinity(), true);
+    if (decide) {
+      step.zupt = r.accepted ? ZuptUse::apply : ZuptUse::rejected;
+      ++(r.accepted ? counters_.standstill_accepted : counters_.standstill_rejected);
+    }
   }
 
   const double v = filter_.x()(kV);
@@ -174,12 +232,12 @@ void NavigationFusion::runStep(Step& step, bool first) {
     const double look = v * kCurvatureLookaheadError;
     const Eigen::Matrix<double, 1, 1> R(v * v * obs.curvature_var +
                                         kappa * kappa * filter_.P()(kV, kV) + look * look);
-    const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
+    const UpdateResult r = filter_.update<1>(H, y, R, gate1_, true);
     if (first) ++(r.accepted ? counters_.curvature_accepted : counters_.curvature_rejected);
   }
 
   if (obs.keyframe >= 0 && obs.keyframe != clone_frame_) {
-    filter_.cloneKeyframe();
+    filter_.cloneKeyframe(params_.shift_bias_sigma * params_.shift_bias_sigma);
     clone_frame_ = obs.keyframe;
   }
 }
@@ -187,6 +245,7 @@ void NavigationFusion::runStep(Step& step, bool first) {
 void NavigationFusion::applyFix(AppliedFix& f, bool first) {
   const double inf = std::numeric_limits<double>::infinity();
   if (first) {
+    bool confirmed_by_before = false;
     if (!offset_started_) {
       f.use = FixUse::start_offset;
     } else {
@@ -199,18 +258,39 @@ void NavigationFusion::applyFix(AppliedFix& f, bool first) {
       const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
       if (r.accepted) {
         f.use = FixUse::update;
-      } else {
-        // With only one earlier fix there is no telling which of the two is wrong: start again
-        // from the newer one and wait for a third to agree.
-        f.use = absolute_ ? FixUse::rejected : FixUse::start_offset;
+      } else if (absolute_) {
+        f.use = FixUse::rejected;
         ++counters_.fixes_rejected;
         ++fix_rejected_run_;
+      } else {
+        // Against a single earlier fix there is no telling which of the two is wrong. If the
+        // one before that agrees with this one, the newest start was the outlier (already
+        // counted); else start again from this one and wait for another to agree.
+        f.use = FixUse::start_offset;
+        const OffsetStart& b = start_before_;
+        const double travelled = filter_.x()(kS) - b.s;
+        const double miss = (f.fix.s_m - b.fix_s) - travelled;
+        const double var = f.fix.var_s + b.fix_var + filter_.P()(kS, kS) + b.var_s;
+        if (b.set && miss * miss <= gate1_ * var) {
+          confirmed_by_before = true;
+        } else {
+          ++counters_.fixes_rejected;
+          ++fix_rejected_run_;
+        }
       }
     }
     if (f.use == FixUse::start_offset) {
       filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s);
       offset_started_ = true;
-      absolute_ = false;
+      absolute_ = confirmed_by_before;
+      start_before_ = start_newest_;
+      start_newest_ = {true, f.fix.s_m, f.fix.var_s, filter_.x()(kS), filter_.P()(kS, kS)};
+      if (confirmed_by_before) {
+        ++counters_.fixes_accepted;
+        fix_rejected_run_ = 0;
+        last_fix_t_ns_ = f.fix.t_ns;
+        s_at_last_fix_ = filter_.x()(kS);
+      }
     } else if (f.use == FixUse::update) {
       absolute_ = true;
       ++counters_.fixes_accepted;
@@ -291,12 +371,7 @@ void NavigationFusion::applyDueFixes(std::int64_t current) {
     step->fix_count = 0;  // the fixes are applied above; run only the frame's own updates
     runStep(*step, false);
     step->fix_count = count;
-    for (std::int64_t j = anchor + 1; j <= current; ++j) {
-      Step* later = stepAt(j);
-      later->before = filter_;
-      later->clone_frame_before = clone_frame_;
-      runStep(*later, false);
-    }
+    rerunAfter(anchor, current);
   }
   pending_.resize(kept);
 }

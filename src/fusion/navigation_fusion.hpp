@@ -75,6 +75,7 @@ struct FusionCounters {
   std::int64_t frames = 0;
   std::int64_t shifts_accepted = 0, shifts_rejected = 0, shifts_missing = 0;
   std::int64_t standstill_accepted = 0, standstill_rejected = 0;
+  std::int64_t manoeuvres = 0;  // shifts accepted only after allowing a manoeuvre
   std::int64_t curvature_accepted = 0, curvature_rejected = 0;
   std::int64_t fixes_accepted = 0, fixes_rejected = 0;
   std::int64_t fixes_late = 0;        // arrived after their lag had passed: applied late
@@ -108,6 +109,7 @@ class NavigationFusion {
     FixUse use = FixUse::rejected;
   };
   static constexpr int kFixesPerStep = 4;
+  enum class ZuptUse : std::uint8_t { none, decide, apply, rejected };
   struct Step {
     std::int64_t index = 0;
     CorrelatorObservation obs;
@@ -115,6 +117,7 @@ class NavigationFusion {
     std::int64_t clone_frame_before = -1;
     std::array<AppliedFix, kFixesPerStep> fixes{};
     int fix_count = 0;
+    ZuptUse zupt = ZuptUse::none;
   };
   struct PendingFix {
     PositionFix fix;
@@ -127,6 +130,9 @@ class NavigationFusion {
   void runStep(Step& step, bool first);
   void applyFix(AppliedFix& f, bool first);
   void applyDueFixes(std::int64_t current);
+  void confirmStandstill(std::int64_t current);
+  // Runs steps first+1 .. current again after step `first` was run on filter_.
+  void rerunAfter(std::int64_t first, std::int64_t current);
   Step* stepAt(std::int64_t index);
   FusedEstimate makeEstimate(const CorrelatorObservation& obs);
 
@@ -142,12 +148,21 @@ class NavigationFusion {
   std::vector<PendingFix> pending_;  // capacity fixed at create()
   // Health, from first-time decisions only.
   int shift_missing_run_ = 0, shift_rejected_run_ = 0, shift_accepted_run_ = 0;
-  bool lost_ = true;         // no valid output until enough consecutive shifts were accepted
-  bool recovering_ = false;  // the track was lost once: recovery needs the longer run
+  bool lost_ = true;  // no valid output until enough consecutive shifts were accepted
+  bool recovering_ = false;
+  // the track was lost once: recovery needs the longer run
   std::int64_t shifts_accepted_total_ = 0;
   std::int64_t last_shift_t_ns_ = -1;
   bool offset_started_ = false;  // a fix started the chainage offset
-  bool absolute_ = false;        // a second fix agreed with it
+  // The fixes that started the offset while it was tentative, newest last: a later fix that
+  // disagrees with the newest but agrees with the one before shows which one was wrong.
+  struct OffsetStart {
+    bool set = false;
+    double fix_s = 0.0, fix_var = 0.0;  // the fix
+    double s = 0.0, var_s = 0.0;        // the filter's own s there
+  };
+  OffsetStart start_newest_, start_before_;
+  bool absolute_ = false;  // a second fix agreed with it
   int fix_rejected_run_ = 0;
   std::int64_t last_fix_t_ns_ = -1;
   double s_at_last_fix_ = 0.0;

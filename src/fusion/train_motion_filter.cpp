@@ -42,7 +42,8 @@ void TrainMotionFilter::predict(std::int64_t t_ns, const MotionNoise& noise) {
 template <int M>
 UpdateResult TrainMotionFilter::update(const MeasurementMatrix<M>& H,
                                        const Eigen::Matrix<double, M, 1>& innovation,
-                                       const Eigen::Matrix<double, M, M>& R, double gate_d2) {
+                                       const Eigen::Matrix<double, M, M>& R, double gate_d2,
+                                       bool consider_scale) {
   using SquareM = Eigen::Matrix<double, M, M>;
   const Eigen::Matrix<double, kStateSize, M> PHt = P_ * H.transpose();
   const SquareM S = H * PHt + R;
@@ -51,7 +52,8 @@ UpdateResult TrainMotionFilter::update(const MeasurementMatrix<M>& H,
   if (ldlt.info() != Eigen::Success || !ldlt.isPositive()) return r;
   r.d2 = innovation.dot(ldlt.solve(innovation));
   if (!(r.d2 <= gate_d2)) return r;
-  const Eigen::Matrix<double, kStateSize, M> K = ldlt.solve(PHt.transpose()).transpose();
+  Eigen::Matrix<double, kStateSize, M> K = ldlt.solve(PHt.transpose()).transpose();
+  if (consider_scale) K.row(kScale).setZero();
   x_ += K * innovation;
   // Joseph form: stays symmetric and positive whatever the rounding.
   const StateMatrix IKH = StateMatrix::Identity() - K * H;
@@ -63,16 +65,35 @@ UpdateResult TrainMotionFilter::update(const MeasurementMatrix<M>& H,
 
 template UpdateResult TrainMotionFilter::update<1>(const MeasurementMatrix<1>&,
                                                    const Eigen::Matrix<double, 1, 1>&,
-                                                   const Eigen::Matrix<double, 1, 1>&, double);
+                                                   const Eigen::Matrix<double, 1, 1>&, double,
+                                                   bool);
 template UpdateResult TrainMotionFilter::update<2>(const MeasurementMatrix<2>&,
                                                    const Eigen::Matrix<double, 2, 1>&,
-                                                   const Eigen::Matrix<double, 2, 2>&, double);
+                                                   const Eigen::Matrix<double, 2, 2>&, double,
+                                                   bool);
 
-void TrainMotionFilter::cloneKeyframe() {
+void TrainMotionFilter::addManoeuvre(double jerk_psd, double seconds) {
+  const double T = seconds, T2 = T * T, T3 = T2 * T, T4 = T3 * T, T5 = T4 * T;
+  P_(kS, kS) += jerk_psd * T5 / 20.0;
+  P_(kS, kV) += jerk_psd * T4 / 8.0;
+  P_(kV, kS) += jerk_psd * T4 / 8.0;
+  P_(kS, kA) += jerk_psd * T3 / 6.0;
+  P_(kA, kS) += jerk_psd * T3 / 6.0;
+  P_(kV, kV) += jerk_psd * T3 / 3.0;
+  P_(kV, kA) += jerk_psd * T2 / 2.0;
+  P_(kA, kV) += jerk_psd * T2 / 2.0;
+  P_(kA, kA) += jerk_psd * T;
+}
+
+void TrainMotionFilter::cloneKeyframe(double bias_var) {
   x_(kKeyframeS) = x_(kS);
   P_.row(kKeyframeS) = P_.row(kS);
   P_.col(kKeyframeS) = P_.col(kS);
   P_(kKeyframeS, kKeyframeS) = P_(kS, kS);
+  x_(kShiftBias) = 0.0;
+  P_.row(kShiftBias).setZero();
+  P_.col(kShiftBias).setZero();
+  P_(kShiftBias, kShiftBias) = bias_var;
 }
 
 void TrainMotionFilter::initialiseChainageOffset(double fix_s_m, double fix_var) {

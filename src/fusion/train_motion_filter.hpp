@@ -17,6 +17,8 @@ enum StateIndex : int {
   kScale,           // relative error of the correlator's distance scale: it reads (1 + k) * true
   kKeyframeS,       // s at the capture of the correlator's keyframe (a clone of kS)
   kChainageOffset,  // absolute route chainage - s, once tag fixes gave it
+  kShiftBias,       // error common to every shift against the current keyframe (sub-pixel
+                    // bias, the keyframe's own pose): it does not average out over its frames
   kStateSize
 };
 
@@ -42,11 +44,19 @@ class TrainMotionFilter {
   void predict(std::int64_t t_ns, const MotionNoise& noise);
   // Applies z - h(x) = innovation with Jacobian H and noise R unless its squared Mahalanobis
   // distance exceeds gate_d2 (then the state is left as it was).
+  // consider_scale: the scale error is taken into account but not estimated from this
+  // measurement (Schmidt-Kalman): relative shifts cannot tell it, and an extended filter would
+  // move it on linearisation noise alone while hardly widening its variance.
   template <int M>
   UpdateResult update(const MeasurementMatrix<M>& H, const Eigen::Matrix<double, M, 1>& innovation,
-                      const Eigen::Matrix<double, M, M>& R, double gate_d2);
-  // The correlator's new keyframe is the current position: copy kS, with its correlations.
-  void cloneKeyframe();
+                      const Eigen::Matrix<double, M, M>& R, double gate_d2,
+                      bool consider_scale = false);
+  // Widens (s, v, a) by white jerk of PSD `jerk_psd` over `seconds`, at the current time: the
+  // uncertainty of a manoeuvre the steady model did not expect.
+  void addManoeuvre(double jerk_psd, double seconds);
+  // The correlator's new keyframe is the current position: copy kS, with its correlations;
+  // the new keyframe's shift bias starts afresh with variance bias_var.
+  void cloneKeyframe(double bias_var);
   // Starts the chainage offset from one fix: c = z - s, so that s + c carries exactly the fix's
   // variance and every correlation of s.
   void initialiseChainageOffset(double fix_s_m, double fix_var);

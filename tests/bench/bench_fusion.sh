@@ -38,12 +38,15 @@ for cut in $cuts; do
   IFS=: read -r scenario start <<<"$cut"
   if [ -n "$only" ] && [[ ",$only," != *",$scenario,"* ]]; then continue; fi
   seq=$cache/$scenario-$start-$seconds
-  if [ ! -f "$seq/groundtruth.csv" ] || [ ! -f "$seq/.complete" ]; then
-    rm -rf "$seq"
+  if [ ! -d "$seq" ]; then
+    # Rendered aside and renamed when complete: an interrupted or concurrent run never leaves
+    # a half sequence in the cache.
+    partial=$seq.partial-$$
+    rm -rf "$partial"
     echo "bench_fusion: rendering $scenario from $start s for $seconds s into $seq" >&2
     "$bin" -c "$cfg" simulate --scenario "$scenario" --start "$start" --duration "$seconds" \
-      --out "$seq" -q >/dev/null
-    touch "$seq/.complete"
+      --out "$partial" -q >/dev/null
+    mv -T "$partial" "$seq" 2>/dev/null || rm -rf "$partial"
   fi
   [ "$render_only" = 1 ] && continue
   "$bin" -c "$cfg" replay "$seq" --output "$out/$scenario.csv" --can-log "$out/$scenario.log" -q \

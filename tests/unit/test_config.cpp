@@ -143,6 +143,7 @@ TEST(Config, ShippedConfigEqualsStructDefaults) {
   EXPECT_EQ(c.fusion.confidence, d.fusion.confidence);
   EXPECT_EQ(c.fusion.yaw_accel_psd, d.fusion.yaw_accel_psd);
   EXPECT_EQ(c.fusion.distance_scale_sigma, d.fusion.distance_scale_sigma);
+  EXPECT_EQ(c.fusion.shift_bias_sigma, d.fusion.shift_bias_sigma);
   EXPECT_EQ(c.fusion.standstill_speed_sigma, d.fusion.standstill_speed_sigma);
   EXPECT_EQ(c.fusion.degraded_after_frames, d.fusion.degraded_after_frames);
   EXPECT_EQ(c.fusion.max_dead_reckoning_s, d.fusion.max_dead_reckoning_s);

@@ -5,7 +5,10 @@
 // bounds hold the truth, and that delayed, late and wrong fixes are handled.
 #include <gtest/gtest.h>
 
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
 #include <boost/math/distributions/chi_squared.hpp>
+#include <boost/math/distributions/normal.hpp>
 #include <cmath>
 #include <cstring>
 #include <random>
@@ -24,17 +27,23 @@ struct Truth {
   double s, v, a;
 };
 
-// White-jerk truth (the model the filter assumes), speed kept positive.
+// White-jerk truth, the model the filter assumes: each frame adds the exact discrete noise of
+// continuous white jerk (not a piecewise-constant jerk, whose noise is smaller).
 std::vector<Truth> whiteJerkTruth(std::mt19937_64& rng, int frames, double v0, double jerk_psd) {
   std::normal_distribution<double> n01(0.0, 1.0);
+  const double T = kDt;
+  Eigen::Matrix3d Q;
+  Q << std::pow(T, 5) / 20, std::pow(T, 4) / 8, std::pow(T, 3) / 6,  //
+      std::pow(T, 4) / 8, std::pow(T, 3) / 3, T * T / 2,             //
+      std::pow(T, 3) / 6, T * T / 2, T;
+  const Eigen::Matrix3d L = (jerk_psd * Q).llt().matrixL();
   std::vector<Truth> out;
-  double s = 0, v = v0, a = 0;
+  Eigen::Vector3d x(0.0, v0, 0.0);
   for (int i = 0; i < frames; ++i) {
-    out.push_back({static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), s, v, a});
-    const double j = n01(rng) * std::sqrt(jerk_psd / kDt);
-    s += v * kDt + a * kDt * kDt / 2 + j * kDt * kDt * kDt / 6;
-    v += a * kDt + j * kDt * kDt / 2;
-    a += j * kDt;
+    out.push_back(
+        {static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), x(0), x(1), x(2)});
+    const Eigen::Vector3d w = L * Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
+    x = Eigen::Vector3d(x(0) + x(1) * T + x(2) * T * T / 2, x(1) + x(2) * T, x(2)) + w;
   }
   return out;
 }
@@ -67,7 +76,8 @@ std::vector<Truth> timetableTruth(int frames) {
 }
 
 struct CorrelatorModel {
-  double sigma_shift = 3e-4;  // m
+  double sigma_shift = 3e-4;  // m, independent per frame
+  double bias_sigma = 3e-4;   // m, shared by the frames of one keyframe
   double scale_error = 0.0;   // it reads (1 + k) * true
   double keyframe_length = 4.0;
 };
@@ -80,6 +90,7 @@ std::vector<CorrelatorObservation> observe(const std::vector<Truth>& truth,
   std::vector<CorrelatorObservation> out;
   std::int64_t kf = 0;
   double s_kf = truth[0].s;
+  double bias = m.bias_sigma * n01(rng);
   int still = 0;
   bool standstill = false;
   for (std::size_t i = 0; i < truth.size(); ++i) {
@@ -88,7 +99,7 @@ std::vector<CorrelatorObservation> observe(const std::vector<Truth>& truth,
     o.t_ns = truth[i].t_ns;
     if (i > 0) {
       o.has_shift = true;
-      o.shift_m = (1.0 + m.scale_error) * (truth[i].s - s_kf) + m.sigma_shift * n01(rng);
+      o.shift_m = (1.0 + m.scale_error) * (truth[i].s - s_kf) + bias + m.sigma_shift * n01(rng);
       o.var_shift = m.sigma_shift * m.sigma_shift;
       o.shift_keyframe = kf;
     } else {
@@ -103,6 +114,7 @@ std::vector<CorrelatorObservation> observe(const std::vector<Truth>& truth,
     if (std::abs(truth[i].s - s_kf) > m.keyframe_length) {
       kf = o.frame;
       s_kf = truth[i].s;
+      bias = m.bias_sigma * n01(rng);
     }
     o.keyframe = kf;
     out.push_back(o);
@@ -112,7 +124,8 @@ std::vector<CorrelatorObservation> observe(const std::vector<Truth>& truth,
 
 FusionParams testParams() {
   FusionParams p;
-  p.distance_scale_sigma = 2e-4;
+  p.distance_scale_sigma = 1e-4;
+  p.shift_bias_sigma = CorrelatorModel{}.bias_sigma;
   return p;
 }
 
@@ -137,7 +150,11 @@ TEST(Fusion, MonteCarloNeesOfPositionAndSpeedIsInsideItsChiSquareBounds) {
     std::mt19937_64 rng(1000 + r);
     const auto truth = whiteJerkTruth(rng, frames, 20.0, p.jerk_psd);
     CorrelatorModel m;
-    m.scale_error = std::normal_distribution<double>(0.0, p.distance_scale_sigma)(rng);
+    // The scale error is one draw per run and dominates the position error of every frame of
+    // it: stratified draws (normal quantiles) keep 200 runs from testing the luck of the draw.
+    m.scale_error = p.distance_scale_sigma *
+                    boost::math::quantile(boost::math::normal(), (r + 0.5) / runs) *
+                    (r % 2 ? 1.0 : -1.0);
     const auto obs = observe(truth, m, rng);
     NavigationFusion f = makeFusion(p);
     for (int i = 0; i < frames; ++i) {
@@ -196,6 +213,7 @@ TEST(Fusion, TimetableRunStopsStandsStillAndStartsWithDirectionKept) {
   NavigationFusion f = makeFusion(p);
   bool saw_standstill = false, saw_start = false;
   double max_speed_err_at_rest = 0;
+  int rest_run = 0;
   for (std::size_t i = 0; i < obs.size(); ++i) {
     const FusedEstimate e = f.process(obs[i]);
     ASSERT_TRUE(std::isfinite(e.s_m));
@@ -203,9 +221,15 @@ TEST(Fusion, TimetableRunStopsStandsStillAndStartsWithDirectionKept) {
       EXPECT_LE(e.s_lower_m, truth[i].s) << i;
       EXPECT_GE(e.s_upper_m, truth[i].s) << i;
     }
+    rest_run = e.standstill ? rest_run + 1 : 0;
     if (e.standstill) {
       saw_standstill = true;
-      max_speed_err_at_rest = std::max(max_speed_err_at_rest, std::abs(e.v_mps));
+      // Zero-velocity updates reach back over their lag (15 frames): the live speed at rest is
+      // what the shifts say since then, small and inside its own uncertainty.
+      if (rest_run > 20) {
+        max_speed_err_at_rest = std::max(max_speed_err_at_rest, std::abs(e.v_mps));
+        EXPECT_LT(std::abs(e.v_mps), 4.0 * std::sqrt(e.var_v)) << i;
+      }
       if (truth[i].t_ns > 20'000'000'000LL) {
         EXPECT_EQ(e.direction, Direction::forward) << "kept through the stop";
         EXPECT_TRUE(e.valid);
@@ -215,7 +239,9 @@ TEST(Fusion, TimetableRunStopsStandsStillAndStartsWithDirectionKept) {
   }
   EXPECT_TRUE(saw_standstill);
   EXPECT_TRUE(saw_start);
-  EXPECT_LT(max_speed_err_at_rest, 0.003);
+  EXPECT_LT(max_speed_err_at_rest, 0.02);
+  EXPECT_GT(f.counters().standstill_accepted, 300);
+  EXPECT_EQ(f.counters().standstill_rejected, 0);
   EXPECT_EQ(f.counters().shifts_rejected, 0);
 }
 
@@ -314,6 +340,17 @@ TEST(Fusion, OutlierFixFiftyMetresAwayIsGatedAndReported) {
   const auto two = runWithFixes(p, fixesFromTruth(0.0, {0.05, -0.08, 50.0, -40.0}), 2);
   EXPECT_EQ(two.counters.fixes_rejected, 2);
   EXPECT_FALSE(two.out.back().valid);
+}
+
+TEST(Fusion, OutlierSecondFixIsFoundWhenTheThirdAgreesWithTheFirst) {
+  const FusionParams p = testParams();
+  const auto run = runWithFixes(p, fixesFromTruth(300.0, {0.05, 50.0, -0.08, 0.02}), 2);
+  const auto truth = timetableTruth(60 * 40);
+  EXPECT_EQ(run.counters.fixes_rejected, 1);
+  EXPECT_EQ(run.counters.fixes_accepted, 2);
+  EXPECT_FALSE(run.out[900].chainage_absolute);
+  EXPECT_TRUE(run.out[1100].chainage_absolute);
+  EXPECT_NEAR(run.out.back().s_m, 300.0 + truth.back().s, 0.3);
 }
 
 TEST(Fusion, WrongFirstFixIsNotTrustedUntilAnotherAgrees) {
