@@ -32,6 +32,7 @@ constexpr double kManoeuvreSeconds = 0.1;
 constexpr double kCurvatureLookaheadError = 1e-4;
 constexpr double kMinSpeedForCurvature = 2.0;  // m/s
 constexpr int kFixQueue = 32;
+constexpr double kMaxShiftNoiseScale = 25.0;  // a correlator 5x worse than it says: degraded
 // Consecutive accepted shifts before the output is valid: two at the start (speed needs two
 // frames); after the track was lost, more, because a dead-reckoned state with a wide covariance
 // accepts almost anything once (a frozen correlator crossing the prediction, say).
@@ -125,6 +126,18 @@ FusedEstimate NavigationFusion::process(const CorrelatorObservation& obs) {
   return makeEstimate(obs);
 }
 
+double NavigationFusion::shiftNoiseScale() const {
+  if (noise_count_ < kNoiseWindow / 2) return 1.0;
+  double y2 = 0.0, hph = 0.0, r = 0.0;
+  for (int i = 0; i < noise_count_; ++i) {
+    const auto& n = noise_window_[static_cast<std::size_t>(i)];
+    y2 += n.y2;
+    hph += n.hph;
+    r += n.r;
+  }
+  return std::clamp((y2 - hph) / r, 1.0, kMaxShiftNoiseScale);
+}
+
 void NavigationFusion::confirmStandstill(std::int64_t current) {
   // The correlator calls the train at rest while it stays inside a band of a few millimetres,
   // so it still says "at rest" for some frames after the train has started. A zero-velocity
@@ -169,7 +182,9 @@ void NavigationFusion::runStep(Step& step, bool first) {
     H(0, kScale) = d;
     H(0, kShiftBias) = 1.0;
     const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d - x(kShiftBias));
-    const Eigen::Matrix<double, 1, 1> R(obs.var_shift);
+    if (first) step.shift_noise_scale = shiftNoiseScale();
+    const Eigen::Matrix<double, 1, 1> R(obs.var_shift * step.shift_noise_scale);
+    const double hph = (H * filter_.P() * H.transpose())(0, 0);
     UpdateResult r = filter_.update<1>(H, y, R, gate1_, true);
     if (!r.accepted) {
       // A train may change its acceleration faster than the steady jerk model allows (traction
@@ -188,6 +203,11 @@ void NavigationFusion::runStep(Step& step, bool first) {
     if (first) {
       shift_missing_run_ = 0;
       if (r.accepted) {
+        // Against the correlator's own variance, so the scale does not feed on itself.
+        noise_window_[static_cast<std::size_t>(noise_next_)] = {y(0) * y(0), hph, obs.var_shift};
+        noise_next_ = (noise_next_ + 1) % kNoiseWindow;
+        noise_count_ = std::min(noise_count_ + 1, kNoiseWindow);
+        counters_.shift_noise_scale = step.shift_noise_scale;
         ++counters_.shifts_accepted;
         ++shifts_accepted_total_;
         ++shift_accepted_run_;

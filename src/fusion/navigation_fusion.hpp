@@ -75,7 +75,8 @@ struct FusionCounters {
   std::int64_t frames = 0;
   std::int64_t shifts_accepted = 0, shifts_rejected = 0, shifts_missing = 0;
   std::int64_t standstill_accepted = 0, standstill_rejected = 0;
-  std::int64_t manoeuvres = 0;  // shifts accepted only after allowing a manoeuvre
+  std::int64_t manoeuvres = 0;     // shifts accepted only after allowing a manoeuvre
+  double shift_noise_scale = 1.0;  // the latest scale of the correlator's shift variance
   std::int64_t curvature_accepted = 0, curvature_rejected = 0;
   std::int64_t fixes_accepted = 0, fixes_rejected = 0;
   std::int64_t fixes_late = 0;        // arrived after their lag had passed: applied late
@@ -118,6 +119,7 @@ class NavigationFusion {
     std::array<AppliedFix, kFixesPerStep> fixes{};
     int fix_count = 0;
     ZuptUse zupt = ZuptUse::none;
+    double shift_noise_scale = 1.0;  // the scale used the first time, kept for re-runs
   };
   struct PendingFix {
     PositionFix fix;
@@ -150,6 +152,17 @@ class NavigationFusion {
   int shift_missing_run_ = 0, shift_rejected_run_ = 0, shift_accepted_run_ = 0;
   bool lost_ = true;  // no valid output until enough consecutive shifts were accepted
   bool recovering_ = false;
+  // Covariance matching of the correlator's shifts: its own variance is a lower bound (pixel
+  // residuals are taken as independent, and they are not), so the filter measures how much
+  // larger the innovations are than it predicts, over the last kNoiseWindow accepted shifts,
+  // and scales the shift variance by that (never below 1: never more trust than it claims).
+  static constexpr int kNoiseWindow = 120;
+  struct InnovationSample {
+    double y2 = 0.0, hph = 0.0, r = 0.0;
+  };
+  std::array<InnovationSample, kNoiseWindow> noise_window_{};
+  int noise_count_ = 0, noise_next_ = 0;
+  double shiftNoiseScale() const;
   // the track was lost once: recovery needs the longer run
   std::int64_t shifts_accepted_total_ = 0;
   std::int64_t last_shift_t_ns_ = -1;

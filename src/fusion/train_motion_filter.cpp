@@ -50,9 +50,10 @@ UpdateResult TrainMotionFilter::update(const MeasurementMatrix<M>& H,
   const Eigen::LDLT<SquareM> ldlt(S);
   UpdateResult r;
   if (ldlt.info() != Eigen::Success || !ldlt.isPositive()) return r;
-  r.d2 = innovation.dot(ldlt.solve(innovation));
+  const SquareM S_inverse = ldlt.solve(SquareM::Identity());
+  r.d2 = innovation.dot(S_inverse * innovation);
   if (!(r.d2 <= gate_d2)) return r;
-  Eigen::Matrix<double, kStateSize, M> K = ldlt.solve(PHt.transpose()).transpose();
+  Eigen::Matrix<double, kStateSize, M> K = PHt * S_inverse;
   if (consider_scale) K.row(kScale).setZero();
   x_ += K * innovation;
   // Joseph form: stays symmetric and positive whatever the rounding.
