@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The demo: renders a short cut of the default scenario with the simulator, validates it and
 # prints its summary, checks its geometry with the independent checker when it is there, then
-# replays it through the Train Mouse odometer (CSV, summary against the ground truth, plot).
+# replays it through the Train Mouse odometer and the fusion (CSV, CAN log, summary against the
+# ground truth, plot).
 # Installs what is missing and builds first. Usage: scripts/demo.sh [SCENARIO] [SECONDS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,9 +27,10 @@ if [ -x "$checker" ] && [ -x /usr/bin/python3 ]; then
   /usr/bin/python3 "$checker" "$out" --pairs 8 | tail -n 1 ||
     echo "(the checker's rigid-mount assumption does not hold with body motion; see above)"
 fi
-echo "== replaying $out through the odometer into $out/replay.csv"
+echo "== replaying $out through the odometer and the fusion into $out/replay.csv (CAN frames: $out/can.log)"
 threads=$(nproc); [ "$threads" -le 64 ] || threads=64
-"$bin" --config config/trainmouse.yaml replay "$out" --output "$out/replay.csv" --threads "$threads"
+"$bin" --config config/trainmouse.yaml replay "$out" --output "$out/replay.csv" --threads "$threads" \
+  --can-log "$out/can.log"
 if [ -x /usr/bin/python3 ] && /usr/bin/python3 -c 'import matplotlib, numpy' 2>/dev/null; then
   echo "== plotting"
   /usr/bin/python3 scripts/plot_replay.py "$out/replay.csv" "$out" --png "$out/replay.png"

@@ -62,6 +62,11 @@ def main():
         fail(f"needs numpy and matplotlib ({e}); on Debian: apt-get install python3-matplotlib")
 
     est = read_csv(args.csv, ["t_ns", "s_m", "v_mps", "valid"])
+    with open(args.csv, encoding="utf-8") as f:
+        has_bounds = {"s_lower_m", "s_upper_m", "v_lower_mps", "v_upper_mps"} <= set(
+            f.readline().strip().split(","))
+    if has_bounds:  # the fusion's confidence bounds (replays since the fusion landed)
+        est.update(read_csv(args.csv, ["s_lower_m", "s_upper_m", "v_lower_mps", "v_upper_mps"]))
     if est["t_ns"].size == 0:
         fail(f"{args.csv}: no rows")
     # t_ns exceeds 2^53 only after 104 days: float is exact enough for matching and plotting.
@@ -78,6 +83,10 @@ def main():
     invalid = est["valid"] == 0
     ax_v.plot(t_est, np.where(invalid, np.nan, est["v_mps"] * 3.6), label="estimate (valid)",
               lw=1.2)
+    if has_bounds:
+        ax_v.fill_between(t_est, np.where(invalid, np.nan, est["v_lower_mps"] * 3.6),
+                          np.where(invalid, np.nan, est["v_upper_mps"] * 3.6), alpha=0.25,
+                          lw=0, label="confidence bounds")
     for k, t in enumerate(t_est[invalid]):
         ax_v.axvline(t, color="tab:red", alpha=0.3, lw=0.8, label="not valid" if k == 0 else None)
     ax_v.set_xlabel("time since the first frame (s)")
@@ -95,6 +104,12 @@ def main():
             d = truth["s_m"][it] - truth["s_m"][it[0]]
             err = est["s_m"][ie] - d
             ax_e.plot(d, err, label="distance error", lw=1.2)
+            if has_bounds:
+                # The bounds around the estimate, seen from the truth: they must contain 0.
+                ok = est["valid"][ie] != 0
+                ax_e.fill_between(d, np.where(ok, est["s_lower_m"][ie] - d, np.nan),
+                                  np.where(ok, est["s_upper_m"][ie] - d, np.nan), alpha=0.25,
+                                  lw=0, label="confidence bounds - truth")
             span = np.linspace(min(0.0, d.min()), max(0.0, d.max()), 2)
             limit = np.abs(span) * TARGET_PERCENT / 100.0
             ax_e.plot(span, limit, ":", color="tab:green", label=f"+-{TARGET_PERCENT} %")
