@@ -507,10 +507,11 @@ std::string formatReplaySummary(const ReplaySummary& s) {
   out += fmt::format(
       "fusion: shifts accepted {}, rejected {}, missing {} (manoeuvres {}); standstill updates {} "
       "(rejected {}); "
-      "curvature updates {} (rejected {}); fixes accepted {}, rejected {}, late {}, dropped {}\n",
+      "curvature updates {} (rejected {}); fixes accepted {}, rejected {}, late {}, dropped {}; "
+      "correlator variance scaled by {:.2f} at the end\n",
       fc.shifts_accepted, fc.shifts_rejected, fc.shifts_missing, fc.manoeuvres,
       fc.standstill_accepted, fc.standstill_rejected, fc.curvature_accepted, fc.curvature_rejected,
-      fc.fixes_accepted, fc.fixes_rejected, fc.fixes_late, fc.fixes_dropped);
+      fc.fixes_accepted, fc.fixes_rejected, fc.fixes_late, fc.fixes_dropped, fc.shift_noise_scale);
   if (!s.has_truth) {
     out += "ground truth: none\n";
   } else {
