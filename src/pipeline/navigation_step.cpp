@@ -1,5 +1,6 @@
 #include "pipeline/navigation_step.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 namespace trainmouse::pipeline {
