@@ -12,18 +12,15 @@ Exit 0 when all matches, 1 on a mismatch, 77 without canmatrix.
 import argparse
 import csv
 import math
+import os
 import re
 import sys
 
+sys.dont_write_bytecode = True  # no __pycache__ in the source tree
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from check_can_dbc import crc8_j1850  # noqa: E402  (one CRC-8 J1850 for both checkers)
+
 LOG_LINE = re.compile(r"^\((\d+)\.(\d{6})\) (\S+) ([0-9A-F]{3})#((?:[0-9A-F]{2}){0,8})$")
-
-
-def crc8_j1850(data, crc=0xFF):
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 def main():
