@@ -13,7 +13,13 @@ option(TRAINMOUSE_BUILD_TESTS "Build unit and integration tests" ON)
 option(TRAINMOUSE_BUILD_BENCHMARKS "Build benchmarks (tests/bench)" ON)
 
 # No -march=native and no -ffast-math: outputs must be bit-identical across machines of one kind.
-add_compile_options(-Wall -Wextra -Wpedantic -Wshadow)
+option(TRAINMOUSE_WERROR "Treat warnings in the project's own code as errors (the presets set it)" OFF)
+add_compile_options(-Wall -Wextra -Wpedantic -Wshadow -Wconversion)
+if(TRAINMOUSE_WERROR)
+  # Third-party headers are SYSTEM includes (below, and imported targets), so this only judges
+  # our own code.
+  add_compile_options(-Werror)
+endif()
 
 find_package(PkgConfig REQUIRED)
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d)

@@ -461,10 +461,12 @@ int runDaemon(Config config, const RunOptions& o) {
         static_cast<unsigned long long>(c.camera.incomplete),
         static_cast<unsigned long long>(c.pool_drops),
         static_cast<unsigned long long>(c.camera.reconnects),
-        static_cast<unsigned long long>(snap.deadline_misses), lat.quantileNs(0.5) * 1e-6,
-        lat.quantileNs(0.99) * 1e-6, lat.maxNs() * 1e-6, proc.quantileNs(0.5) * 1e-6,
-        proc.quantileNs(0.99) * 1e-6, proc.maxNs() * 1e-6, cpu, wall,
-        wall > 0 ? 100.0 * cpu / wall : 0.0, ru.ru_maxrss / 1024, stateName(snap.state),
+        static_cast<unsigned long long>(snap.deadline_misses),
+        static_cast<double>(lat.quantileNs(0.5)) * 1e-6,
+        static_cast<double>(lat.quantileNs(0.99)) * 1e-6, static_cast<double>(lat.maxNs()) * 1e-6,
+        static_cast<double>(proc.quantileNs(0.5)) * 1e-6,
+        static_cast<double>(proc.quantileNs(0.99)) * 1e-6, static_cast<double>(proc.maxNs()) * 1e-6,
+        cpu, wall, wall > 0 ? 100.0 * cpu / wall : 0.0, ru.ru_maxrss / 1024, stateName(snap.state),
         snap.valid ? "valid" : "not valid");
     if (tag_fixes) {
       const auto tc = tag_fixes->counters();

@@ -116,7 +116,9 @@ int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
       "render time: %.2f s (%.2f frames/s)\n",
       scenario->name.c_str(), static_cast<long long>(summary->frames_written),
       static_cast<long long>(summary->frames_dropped), summary->distance_m, summary->render_seconds,
-      summary->render_seconds > 0 ? summary->frames_written / summary->render_seconds : 0.0);
+      summary->render_seconds > 0
+          ? static_cast<double>(summary->frames_written) / summary->render_seconds
+          : 0.0);
   return kExitOk;
 }
 

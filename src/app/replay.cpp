@@ -162,7 +162,8 @@ double medianOf(std::vector<double> v) {
 // Nearest-rank percentile of a sorted vector, p in (0, 100].
 double percentileOfSorted(const std::vector<double>& sorted, double p) {
   if (sorted.empty()) return 0.0;
-  const auto rank = static_cast<std::size_t>(std::ceil(p / 100.0 * sorted.size()));
+  const auto rank =
+      static_cast<std::size_t>(std::ceil(p / 100.0 * static_cast<double>(sorted.size())));
   return sorted[std::clamp<std::size_t>(rank, 1, sorted.size()) - 1];
 }
 
@@ -356,16 +357,18 @@ ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in
     s.valid_frames += f.valid ? 1 : 0;
     s.standstill_frames += f.standstill ? 1 : 0;
   }
-  s.valid_percent = frames.empty() ? 0.0 : 100.0 * s.valid_frames / frames.size();
+  s.valid_percent = frames.empty() ? 0.0
+                                   : 100.0 * static_cast<double>(s.valid_frames) /
+                                         static_cast<double>(frames.size());
 
   // Frame times.
   if (!frames.empty()) {
     std::vector<double> total, pose, rectify, match;
     for (const auto& f : frames) {
-      total.push_back(f.time_total_ns * 1e-6);
-      pose.push_back(f.time_pose_ns * 1e-6);
-      rectify.push_back(f.time_rectify_ns * 1e-6);
-      match.push_back(f.time_match_ns * 1e-6);
+      total.push_back(static_cast<double>(f.time_total_ns) * 1e-6);
+      pose.push_back(static_cast<double>(f.time_pose_ns) * 1e-6);
+      rectify.push_back(static_cast<double>(f.time_rectify_ns) * 1e-6);
+      match.push_back(static_cast<double>(f.time_match_ns) * 1e-6);
     }
     std::sort(total.begin(), total.end());
     s.time_median_ms = total[total.size() / 2];
@@ -471,23 +474,24 @@ ReplaySummary summarizeReplay(const std::string& sequence, std::size_t frames_in
   s.final_error_percent = s.distance_m != 0.0 ? 100.0 * s.final_error_m / s.distance_m
                                               : std::numeric_limits<double>::quiet_NaN();
   if (s.speed_frames > 0) {
-    s.speed_rms_error_kmh = std::sqrt(speed_sq / s.speed_frames);
-    s.s_bounds_cover = static_cast<double>(cover_s) / s.speed_frames;
-    s.v_bounds_cover = static_cast<double>(cover_v) / s.speed_frames;
+    s.speed_rms_error_kmh = std::sqrt(speed_sq / static_cast<double>(s.speed_frames));
+    s.s_bounds_cover = static_cast<double>(cover_s) / static_cast<double>(s.speed_frames);
+    s.v_bounds_cover = static_cast<double>(cover_v) / static_cast<double>(s.speed_frames);
   }
-  if (heading_frames > 0) s.heading_rms_error_mrad = 1e3 * std::sqrt(heading_sq / heading_frames);
+  if (heading_frames > 0)
+    s.heading_rms_error_mrad = 1e3 * std::sqrt(heading_sq / static_cast<double>(heading_frames));
   if (s.nees_frames > 0) {
     const double n = static_cast<double>(s.nees_frames);
-    s.nees_s_inside = in_s / n;
-    s.nees_v_inside = in_v / n;
-    s.nees_sv_inside = in_sv / n;
+    s.nees_s_inside = static_cast<double>(in_s) / n;
+    s.nees_v_inside = static_cast<double>(in_v) / n;
+    s.nees_sv_inside = static_cast<double>(in_sv) / n;
     s.nees_s_mean = sum_s / n;
     s.nees_v_mean = sum_v / n;
     s.nees_sv_mean = sum_sv / n;
   }
   if (s.pose_frames > 0) {
-    s.pitch_rms_error_mrad = 1e3 * std::sqrt(pitch_sq / s.pose_frames);
-    s.height_rms_error_mm = 1e3 * std::sqrt(height_sq / s.pose_frames);
+    s.pitch_rms_error_mrad = 1e3 * std::sqrt(pitch_sq / static_cast<double>(s.pose_frames));
+    s.height_rms_error_mm = 1e3 * std::sqrt(height_sq / static_cast<double>(s.pose_frames));
   }
   return s;
 }
@@ -559,7 +563,7 @@ std::string formatReplaySummary(const ReplaySummary& s) {
                      s.pose_median_ms, s.rectify_median_ms, s.match_median_ms);
   if (s.wall_seconds > 0.0)
     out += fmt::format("replay time: {:.2f} s ({:.1f} frames/s)\n", s.wall_seconds,
-                       s.frames_processed / s.wall_seconds);
+                       static_cast<double>(s.frames_processed) / s.wall_seconds);
   return out;
 }
 
@@ -686,7 +690,8 @@ int runReplay(const Config& config, const ReplayOptions& o) {
         last_progress = now;
         const double elapsed = seconds(now - start);
         std::fprintf(stderr, "\rframe %zu/%zu  %.1f frames/s  s %.2f m  v %.2f km/h    ", i + 1, n,
-                     elapsed > 0 ? (i + 1) / elapsed : 0.0, e.s_m, e.v_mps * 3.6);
+                     elapsed > 0 ? static_cast<double>(i + 1) / elapsed : 0.0, e.s_m,
+                     e.v_mps * 3.6);
         std::fflush(stderr);
       }
     }

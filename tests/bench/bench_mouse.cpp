@@ -1056,7 +1056,7 @@ void run(const Config& base, const Options& opt) {
     for (const Stats& st : row.stats) {
       const double final_pct =
           st.distance != 0.0 ? 100.0 * std::abs(st.final_err) / std::abs(st.distance) : kNaN;
-      const double v_rms = st.v_n > 0 ? std::sqrt(st.v_sq / st.v_n) : kNaN;
+      const double v_rms = st.v_n > 0 ? std::sqrt(st.v_sq / static_cast<double>(st.v_n)) : kNaN;
       const bool final_ok = std::abs(st.final_err) <= target * std::abs(st.distance);
       const bool inst_ok = st.max_inst <= target;
       const bool v_ok = v_rms <= kSpeedTargetKmh;
@@ -1069,13 +1069,16 @@ void run(const Config& base, const Options& opt) {
           st.estimator, st.distance, st.final_err, fmtOr(final_pct, "{:.4f}"), 100.0 * st.max_inst,
           v_rms, st.v_max,
           st.odometer
-              ? fmt::format("{:.1f}", 100.0 * st.valid / std::max<std::int64_t>(1, st.frames))
+              ? fmt::format("{:.1f}", 100.0 * static_cast<double>(st.valid) /
+                                          static_cast<double>(std::max<std::int64_t>(1, st.frames)))
               : std::string("-"),
           st.odometer ? fmt::format("{}", st.keyframe_switches) : std::string("-"),
-          st.pose_n > 0 ? fmt::format("{:.3f}", std::sqrt(st.pitch_sq / st.pose_n))
-                        : std::string("-"),
-          st.pose_n > 0 ? fmt::format("{:.2f}", std::sqrt(st.height_sq / st.pose_n))
-                        : std::string("-"),
+          st.pose_n > 0
+              ? fmt::format("{:.3f}", std::sqrt(st.pitch_sq / static_cast<double>(st.pose_n)))
+              : std::string("-"),
+          st.pose_n > 0
+              ? fmt::format("{:.2f}", std::sqrt(st.height_sq / static_cast<double>(st.pose_n)))
+              : std::string("-"),
           verdict(final_ok), verdict(inst_ok), verdict(v_ok));
     }
     const auto frames = static_cast<double>(std::max<std::int64_t>(1, row.stats.front().frames));
@@ -1106,8 +1109,9 @@ void run(const Config& base, const Options& opt) {
           "{:<18} {:<17} {:>7} {:>10} {:>9} {:>9} {:>7} {:>10} {:>8} {:>9}  {}\n", row.scenario,
           st.estimator, has_rest ? fmt::format("{:.2f}", st.rest_seconds) : "-",
           has_rest ? fmt::format("{:.3f}", st.rest_change * 1e3) : "-",
-          has_rest ? fmt::format("{:.1f}", 100.0 * st.rest_still_frames /
-                                               std::max<std::int64_t>(1, st.rest_frames))
+          has_rest ? fmt::format("{:.1f}",
+                                 100.0 * static_cast<double>(st.rest_still_frames) /
+                                     static_cast<double>(std::max<std::int64_t>(1, st.rest_frames)))
                    : "-",
           fmtOr(st.first_still_t, "{:.2f}s", has_rest ? "never" : "-"),
           has_rest ? fmt::format("{}", st.false_starts) : "-",
@@ -1330,8 +1334,10 @@ void probeOpenCv(const std::vector<Frame>& frames, const cv::Mat& top, const Con
   cv::Mat map_x(top.size(), CV_32FC1), map_y(top.size(), CV_32FC1);
   for (int r = 0; r < top.rows; ++r)
     for (int c = 0; c < top.cols; ++c) {
-      map_x.at<float>(r, c) = 100.0f + 1000.0f * c / top.cols + 0.37f;
-      map_y.at<float>(r, c) = 100.0f + 800.0f * r / top.rows + 0.21f;
+      map_x.at<float>(r, c) =
+          100.0f + 1000.0f * static_cast<float>(c) / static_cast<float>(top.cols) + 0.37f;
+      map_y.at<float>(r, c) =
+          100.0f + 800.0f * static_cast<float>(r) / static_cast<float>(top.rows) + 0.21f;
     }
   cv::Mat map_xy, map_frac;
   cv::convertMaps(map_x, map_y, map_xy, map_frac, CV_16SC2);

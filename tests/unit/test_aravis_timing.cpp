@@ -113,8 +113,9 @@ std::int64_t worstError(const Simulation& sim, int frames, int settle, std::uint
   std::int64_t worst = 0;
   for (int i = 0; i < frames; ++i) {
     const std::int64_t host_event = 1'000'000'000 + static_cast<std::int64_t>(i) * sim.period_ns;
-    const auto device = static_cast<std::int64_t>(
-        static_cast<double>(host_event) * (1.0 + sim.drift_ppm * 1e-6) + sim.device_offset_ns);
+    const auto device =
+        static_cast<std::int64_t>(static_cast<double>(host_event) * (1.0 + sim.drift_ppm * 1e-6) +
+                                  static_cast<double>(sim.device_offset_ns));
     const std::int64_t delay =
         sim.base_delay_ns + (quiet(rng) ? 0 : static_cast<std::int64_t>(jitter(rng)));
     const std::int64_t mapped = mapper.map(device, host_event + delay);

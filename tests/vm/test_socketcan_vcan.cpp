@@ -291,7 +291,8 @@ TEST(Vcan, FullTransmitQueueReportedNotBlockingThenDrained) {
   const std::int64_t t0 = monotonicNs();
   tx->send(burst, t0);
   const std::int64_t took = monotonicNs() - t0;
-  EXPECT_LT(took, 150'000'000) << "send() took " << took / 1e6 << " ms: it waited for the queue";
+  EXPECT_LT(took, 150'000'000) << "send() took " << static_cast<double>(took) / 1e6
+                               << " ms: it waited for the queue";
   EXPECT_EQ(tx->status().tx_queue_full, 1u) << tx->status().last_error;
   EXPECT_EQ(tx->status().frames_sent, 10u);
   EXPECT_EQ(tx->status().pending, 20u);
