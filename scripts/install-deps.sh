@@ -6,6 +6,9 @@ set -euo pipefail
 packages=(
   # toolchain
   build-essential cmake ninja-build pkg-config git clang-format clang-tidy cppcheck
+  # quality gates: clang-19 (its libstdc++ <expected> support; clang 14 has none) for
+  # clang-tidy and the libFuzzer targets, gcovr for coverage
+  clang-19 clang-tidy-19 libclang-rt-19-dev gcovr
   # product libraries
   libopencv-dev libeigen3-dev libapriltag-dev libgpiod-dev gpiod libspdlog-dev libfmt-dev
   libyaml-cpp-dev libcli11-dev libsystemd-dev libpng-dev zlib1g-dev libboost-dev

@@ -6,36 +6,56 @@
 #   scripts/test.sh --with-tsan   also the multi-threaded tests under ThreadSanitizer
 #   scripts/test.sh --no-vm       without the integration VM stage (scripts/vm/run.sh: vcan,
 #                                 gpio-sim, v4l2loopback in a qemu VM; on by default)
+#   scripts/test.sh --with-lint   also clang-tidy-19 and cppcheck over src/ and drivers/
+#                                 (scripts/lint.sh), zero findings
+#   scripts/test.sh --with-fuzz   also every libFuzzer target for a bounded time (scripts/fuzz.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 asan=0
 tsan=0
 vm=1
+lint=0
+fuzz=0
 for arg in "$@"; do
   case "$arg" in
     --with-asan) asan=1 ;;
     --with-tsan) tsan=1 ;;
     --no-vm) vm=0 ;;
-    *) echo "usage: scripts/test.sh [--with-asan] [--with-tsan] [--no-vm]" >&2; exit 2 ;;
+    --with-lint) lint=1 ;;
+    --with-fuzz) fuzz=1 ;;
+    *) echo "usage: scripts/test.sh [--with-asan] [--with-tsan] [--with-lint] [--with-fuzz] [--no-vm]" >&2; exit 2 ;;
   esac
 done
 
 jobs=$(nproc)
+stage() { echo "== $1 ($(date -u +%H:%M:%S), $SECONDS s into the run)"; }
 scripts/install-deps.sh
+stage "release build (warnings are errors)"
 cmake --preset release >/dev/null
 cmake --build --preset release -j "$jobs"
+stage "release tests"
 ctest --preset release -j "$jobs"
+
+if [ "$lint" = 1 ]; then
+  stage "static analysis"
+  scripts/lint.sh build/release
+fi
+
+if [ "$fuzz" = 1 ]; then
+  stage "fuzzing"
+  scripts/fuzz.sh "${TRAINMOUSE_FUZZ_SECONDS:-30}"
+fi
 
 if [ "$vm" = 1 ]; then
   # The drivers against real kernel devices (SocketCAN on vcan, libgpiod on gpio-sim, V4L2 on
   # v4l2loopback) and the daemon end to end, in a qemu VM. Fails, never skips, without qemu.
-  echo "== integration VM (scripts/vm/run.sh; --no-vm leaves it out)"
+  stage "integration VM (scripts/vm/run.sh; --no-vm leaves it out)"
   scripts/vm/run.sh build/release
 fi
 
 if [ "$asan" = 1 ]; then
-  echo "== unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
+  stage "unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
   cmake --preset asan >/dev/null
   cmake --build --preset asan -j "$jobs"
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
@@ -45,7 +65,7 @@ fi
 if [ "$tsan" = 1 ]; then
   # The threads: the simulator's render threads, the replay's prefetch thread, the SPSC rings
   # and frame channel (Concurrency* stress tests), and the daemon's camera, tag and loop threads.
-  echo "== multi-threaded tests under ThreadSanitizer"
+  stage "multi-threaded tests under ThreadSanitizer"
   cmake --preset tsan >/dev/null
   cmake --build --preset tsan -j "$jobs" --target test_simulator test_ring test_pipeline trainmouse
   export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$PWD/tests/tsan.supp"
@@ -76,3 +96,4 @@ if [ "$tsan" = 1 ]; then
   cmp "$tsan_seq/tags-replay.csv" "$tsan_seq/tags-run.csv"
   echo "trainmouse run with the tag camera and tag thread: no ThreadSanitizer report"
 fi
+stage "all stages passed"

@@ -769,7 +769,7 @@ Expected<void> SequenceWriter::writeGroundTruth(const GroundTruthRow& row) {
 
 Expected<void> SequenceWriter::writeTagMap(const std::vector<TagMapEntry>& map) {
   if (!files_) return fail("sequence writer: used after move");
-  Files& fl = *files_;
+  const Files& fl = *files_;
   const fs::path path = fl.dir / "tagmap.csv";
   const std::string file = display(path);
   if (fl.closed) return fail(fmt::format("{}: writer is closed", display(fl.dir)));
@@ -789,8 +789,10 @@ Expected<void> SequenceWriter::writeTagMap(const std::vector<TagMapEntry>& map) 
                         formatNumber(e.e_m), formatNumber(e.n_m), formatNumber(e.u_m),
                         formatNumber(e.roll_rad), formatNumber(e.pitch_rad),
                         formatNumber(e.yaw_rad), formatNumber(e.s_m));
-    if (headings)
-      text += "," + (e.track_heading_rad ? formatNumber(*e.track_heading_rad) : std::string());
+    if (headings) {
+      text += ',';
+      if (e.track_heading_rad) text += formatNumber(*e.track_heading_rad);
+    }
     text += "\n";
   }
   auto f = openForWrite(path);

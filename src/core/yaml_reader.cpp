@@ -146,7 +146,7 @@ std::optional<YamlMap> YamlMap::optionalMap(std::string_view key) {
   return map(key);
 }
 
-double YamlMap::toNumber(std::string_view key, const YAML::Node& n, Range range) const {
+double YamlMap::toNumber(std::string_view key, const YAML::Node& n, const Range& range) const {
   if (!n.IsScalar()) fail(key, "expected a number");
   const std::string& s = n.Scalar();
   const auto parsed = parseDouble(s);
@@ -156,15 +156,15 @@ double YamlMap::toNumber(std::string_view key, const YAML::Node& n, Range range)
   return *parsed;
 }
 
-double YamlMap::number(std::string_view key, Range range) {
+double YamlMap::number(std::string_view key, const Range& range) {
   return toNumber(key, value(key), range);
 }
 
-double YamlMap::number(std::string_view key, double fallback, Range range) {
+double YamlMap::number(std::string_view key, double fallback, const Range& range) {
   return has(key) ? number(key, range) : fallback;
 }
 
-std::int64_t YamlMap::integer(std::string_view key, Range range) {
+std::int64_t YamlMap::integer(std::string_view key, const Range& range) {
   YAML::Node n = value(key);
   if (!n.IsScalar()) fail(key, "expected an integer");
   const auto parsed = parseInt64(n.Scalar());
@@ -174,7 +174,7 @@ std::int64_t YamlMap::integer(std::string_view key, Range range) {
   return *parsed;
 }
 
-std::int64_t YamlMap::integer(std::string_view key, std::int64_t fallback, Range range) {
+std::int64_t YamlMap::integer(std::string_view key, std::int64_t fallback, const Range& range) {
   return has(key) ? integer(key, range) : fallback;
 }
 
@@ -214,7 +214,7 @@ std::string YamlMap::choice(std::string_view key, std::span<const std::string_vi
   return has(key) ? choice(key, allowed) : fallback;
 }
 
-std::vector<double> YamlMap::numbers(std::string_view key, std::size_t n, Range range) {
+std::vector<double> YamlMap::numbers(std::string_view key, std::size_t n, const Range& range) {
   YAML::Node node = value(key);
   if (!node.IsSequence()) fail(key, "expected a list of numbers");
   if (n != 0 && node.size() != n)

@@ -72,10 +72,11 @@ class YamlMap {
   // the reading code and its messages stay the same (every value then takes its default).
   YamlMap section(std::string_view key);
 
-  double number(std::string_view key, Range range = Range::any());
-  double number(std::string_view key, double fallback, Range range = Range::any());
-  std::int64_t integer(std::string_view key, Range range = Range::any());
-  std::int64_t integer(std::string_view key, std::int64_t fallback, Range range = Range::any());
+  double number(std::string_view key, const Range& range = Range::any());
+  double number(std::string_view key, double fallback, const Range& range = Range::any());
+  std::int64_t integer(std::string_view key, const Range& range = Range::any());
+  std::int64_t integer(std::string_view key, std::int64_t fallback,
+                       const Range& range = Range::any());
   bool boolean(std::string_view key);
   bool boolean(std::string_view key, bool fallback);
   std::string string(std::string_view key);
@@ -92,7 +93,8 @@ class YamlMap {
                   std::move(fallback));
   }
   // A list of exactly n numbers (n == 0: any length, at least one).
-  std::vector<double> numbers(std::string_view key, std::size_t n, Range range = Range::any());
+  std::vector<double> numbers(std::string_view key, std::size_t n,
+                              const Range& range = Range::any());
   std::vector<std::string> strings(std::string_view key);
 
   // Raises an error about `key` (at its line when present, else at this map's line).
@@ -112,7 +114,7 @@ class YamlMap {
   std::string childPath(std::string_view key) const;
   int lineOf(std::string_view key) const;
   [[noreturn]] void failAt(int line, const std::string& path, std::string_view message) const;
-  double toNumber(std::string_view key, const YAML::Node& n, Range range) const;
+  double toNumber(std::string_view key, const YAML::Node& n, const Range& range) const;
 
   YAML::Node node_;
   std::shared_ptr<const std::string> file_;

@@ -36,8 +36,8 @@ double meanBrightness(const cv::Mat& image, int bit_depth) {
   return n > 0 ? sum / static_cast<double>(n) / full : 0.0;
 }
 
-NavigationLoop::NavigationLoop(NavigationStep& step, CameraAcquisition& track, LoopOutputs outputs,
-                               LoopOptions options)
+NavigationLoop::NavigationLoop(NavigationStep& step, CameraAcquisition& track,
+                               const LoopOutputs& outputs, const LoopOptions& options)
     : step_(step),
       track_(track),
       out_(outputs),

@@ -68,8 +68,8 @@ struct LoopSnapshot {
 
 class NavigationLoop {
  public:
-  NavigationLoop(NavigationStep& step, CameraAcquisition& track, LoopOutputs outputs,
-                 LoopOptions options);
+  NavigationLoop(NavigationStep& step, CameraAcquisition& track, const LoopOutputs& outputs,
+                 const LoopOptions& options);
 
   // Returns when `stop` is set, the track stream ends, or max_frames were processed.
   void run(const std::atomic<bool>& stop, IterationObserver* observer = nullptr);

@@ -31,8 +31,8 @@ Eigen::Matrix3d expSo3(const Eigen::Vector3d& w) {
 
 }  // namespace
 
-TagLocaliser::TagLocaliser(TagDetector detector, TagMap map, CameraModel camera,
-                           TagLocaliserParams params)
+TagLocaliser::TagLocaliser(TagDetector detector, TagMap map, const CameraModel& camera,
+                           const TagLocaliserParams& params)
     : detector_(std::move(detector)),
       map_(std::move(map)),
       camera_(camera),

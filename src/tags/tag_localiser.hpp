@@ -61,7 +61,8 @@ struct TagLocaliserCounters {
 
 class TagLocaliser {
  public:
-  TagLocaliser(TagDetector detector, TagMap map, CameraModel camera, TagLocaliserParams params);
+  TagLocaliser(TagDetector detector, TagMap map, const CameraModel& camera,
+               const TagLocaliserParams& params);
 
   // Every detection of the frame, in the detector's order, each with its fix or the reason it
   // has none. Errors only for an unusable frame.

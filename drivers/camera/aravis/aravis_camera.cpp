@@ -135,19 +135,15 @@ Expected<std::unique_ptr<AravisCamera>> AravisCamera::create(const CameraConfig&
                                                              std::string role) {
   const std::string where =
       fmt::format("{} (aravis {})", role, config.device.empty() ? "first camera" : config.device);
-  PixelFormat format = PixelFormat::mono8;
-  if (config.pixel_format.empty()) {
-    const auto unpacked = unpackedFormatFor(config.model.bit_depth);
-    if (!unpacked)
-      return fail(fmt::format("{}: no pixel format carries bit_depth {}: use 8, 10, 12 or 16",
-                              where, config.model.bit_depth));
-    format = *unpacked;
-  } else {
-    const auto parsed = parsePixelFormat(config.pixel_format);
-    if (!parsed)
-      return fail(fmt::format("{}: unknown pixel_format '{}'", where, config.pixel_format));
-    format = *parsed;
-  }
+  const bool by_depth = config.pixel_format.empty();
+  const std::optional<PixelFormat> chosen =
+      by_depth ? unpackedFormatFor(config.model.bit_depth) : parsePixelFormat(config.pixel_format);
+  if (!chosen && by_depth)
+    return fail(fmt::format("{}: no pixel format carries bit_depth {}: use 8, 10, 12 or 16", where,
+                            config.model.bit_depth));
+  if (!chosen)
+    return fail(fmt::format("{}: unknown pixel_format '{}'", where, config.pixel_format));
+  const PixelFormat format = *chosen;
   if (genicamPixelFormatName(format).empty())
     return fail(
         fmt::format("{}: pixel_format {} is a V4L2 (MIPI CSI-2) packing that GenICam "
@@ -318,13 +314,12 @@ Expected<void> AravisCamera::configureRegion() {
   if (!error) arv_camera_set_integer(camera, "Height", height, error.out());
   if (error)
     return fail(failure(fmt::format("cannot set size {}x{}: {}", width, height, error.message())));
-  int x = 0, y = 0;
   if (offsets) {
     // Centred, so that the optical axis stays near the image centre whatever the size.
     const int xinc = std::max(1, arv_camera_get_x_offset_increment(camera, nullptr));
     const int yinc = std::max(1, arv_camera_get_y_offset_increment(camera, nullptr));
-    x = (wmax - width) / 2 / xinc * xinc;
-    y = (hmax - height) / 2 / yinc * yinc;
+    const int x = (wmax - width) / 2 / xinc * xinc;
+    const int y = (hmax - height) / 2 / yinc * yinc;
     arv_camera_set_integer(camera, "OffsetX", x, error.out());
     if (!error) arv_camera_set_integer(camera, "OffsetY", y, error.out());
     if (error)

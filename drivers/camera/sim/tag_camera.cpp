@@ -171,7 +171,11 @@ void TagCameraSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance) 
   };
   std::vector<Active> active;
   for (const Item& it : items_) {
-    double x0 = std::numeric_limits<double>::infinity(), y0 = x0, x1 = -x0, y1 = -x0;
+    constexpr double kInf = std::numeric_limits<double>::infinity();
+    // The tag's image box over the exposure, empty until a corner is added.
+    double x0 = kInf, y0 = kInf;
+    // cppcheck-suppress duplicateAssignExpression ; both maxima start at -inf on purpose
+    double x1 = -kInf, y1 = -kInf;
     bool any = false;
     for (const CameraPose& pose : poses) {
       std::array<Eigen::Vector3d, 4> v;

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Static analysis of the product's code (src/ and drivers/), zero findings allowed:
+#   clang-tidy-19 with the checked-in .clang-tidy (needs build/release/compile_commands.json),
+#   cppcheck with the categories below; suppressions are inline, each with its reason.
+#   scripts/lint.sh [BUILD_DIR]      default build/release (configured by scripts/test.sh)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+build=${1:-build/release}
+jobs=$(nproc)
+[ -f "$build/compile_commands.json" ] || { echo "lint: $build/compile_commands.json missing (cmake --preset release)" >&2; exit 2; }
+
+echo "== cppcheck (warning, style, performance, portability) over src/ drivers/"
+# Suppressed for the whole tree, with the reason:
+#  missingIncludeSystem: system headers (OpenCV, Eigen, ...) are not given to cppcheck on
+#    purpose; it checks our code, not theirs, and parsing them costs minutes.
+#  useStlAlgorithm: "consider std::accumulate/any_of" on plain loops; in the numerical code a
+#    loop with its order written out is the clearer and the deterministic one.
+#  shadowFunction: a factory's local named after the accessor it fills (`auto reader = ...` in
+#    a class with reader()); the compiler's -Wshadow (an error) covers real shadowing.
+cppcheck --std=c++20 --language=c++ -I src -I drivers \
+  --enable=warning,style,performance,portability --inline-suppr \
+  --suppress=missingIncludeSystem --suppress=useStlAlgorithm --suppress=shadowFunction \
+  --error-exitcode=1 --quiet -j "$jobs" src drivers
+echo "cppcheck: no findings"
+
+echo "== clang-tidy-19 (.clang-tidy) over src/ drivers/"
+# gcc-only warning options in the compile database are unknown to clang: not findings.
+run-clang-tidy-19 -quiet -p "$build" -j "$jobs" -extra-arg=-Wno-unknown-warning-option \
+  "$PWD/(src|drivers)/.*\.cpp$" > "$build/clang-tidy.log" 2>&1 || {
+  grep -E "(warning|error):" "$build/clang-tidy.log" | sort -u | head -100
+  echo "clang-tidy: findings above (full log: $build/clang-tidy.log)" >&2
+  exit 1
+}
+echo "clang-tidy: no findings"

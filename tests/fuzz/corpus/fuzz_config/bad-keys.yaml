@@ -1,0 +1,2 @@
+sfm: {knn: [1, 2]}
+unknown_key: 1

@@ -1,0 +1,3 @@
+cameras:
+  track:
+    width: -3
