@@ -1,8 +1,7 @@
 #pragma once
 // CLOCK_MONOTONIC in nanoseconds: the time base of capture times, deadlines and latencies.
-#include <time.h>
-
 #include <cstdint>
+#include <ctime>
 
 namespace trainmouse {
 

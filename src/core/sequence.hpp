@@ -23,7 +23,7 @@ struct SequenceInfo {
   std::optional<CameraModel> tags;
 };
 
-enum class SequenceCamera { Track, Tags };
+enum class SequenceCamera : std::uint8_t { Track, Tags };
 
 struct FrameEntry {
   std::int64_t frame = 0;  // frame number; gaps are dropped frames

@@ -16,11 +16,11 @@
 
 namespace trainmouse::mouse {
 
-enum class Refinement { LucasKanade, GradientAverage };
+enum class Refinement : std::uint8_t { LucasKanade, GradientAverage };
 
 // Where a new keyframe's template is cut: at the far end when moving forward (the texture
 // then travels the whole region towards the vehicle), at the near end when reversing.
-enum class TemplatePlace { Far, Middle, Near };
+enum class TemplatePlace : std::uint8_t { Far, Middle, Near };
 
 struct ShiftMeasurement {
   bool ok = false;

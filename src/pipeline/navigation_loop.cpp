@@ -1,8 +1,7 @@
 #include "pipeline/navigation_loop.hpp"
 
-#include <time.h>
-
 #include <chrono>
+#include <ctime>
 #include <thread>
 
 #include "core/monotonic_clock.hpp"

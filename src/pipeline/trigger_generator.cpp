@@ -1,6 +1,6 @@
 #include "pipeline/trigger_generator.hpp"
 
-#include <time.h>
+#include <ctime>
 
 #include "core/logging.hpp"
 #include "core/monotonic_clock.hpp"

@@ -91,11 +91,14 @@ TagObservation TagLocaliser::observe(const TagDetection& det, std::int64_t t_ns)
     }
     return s;
   };
-  const double score_best = score(poses->best, obs.tilt_best_rad);
-  double score_other = std::numeric_limits<double>::infinity();
-  if (poses->other) score_other = score(*poses->other, obs.tilt_other_rad);
-  obs.chose_other = score_other < score_best;
-  const TagPose& pose = obs.chose_other ? *poses->other : poses->best;
+  const std::optional<TagPose>& other = poses->other;
+  const TagPose* better = &poses->best;
+  obs.chose_other = false;
+  if (other && score(*other, obs.tilt_other_rad) < score(poses->best, obs.tilt_best_rad)) {
+    obs.chose_other = true;
+    better = &*other;
+  }
+  const TagPose& pose = *better;
   obs.chosen = pose;
   const double tilt = obs.chose_other ? obs.tilt_other_rad : obs.tilt_best_rad;
 

@@ -3,10 +3,10 @@
 #include <arv.h>
 #include <fmt/format.h>
 #include <fmt/ranges.h>
-#include <time.h>
 
 #include <algorithm>
 #include <cmath>
+#include <ctime>
 #include <span>
 #include <string_view>
 #include <utility>

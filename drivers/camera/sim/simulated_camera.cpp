@@ -1,9 +1,9 @@
 #include "camera/sim/simulated_camera.hpp"
 
 #include <fmt/format.h>
-#include <time.h>
 
 #include <cmath>
+#include <ctime>
 #include <utility>
 
 #include "core/monotonic_clock.hpp"

@@ -82,7 +82,7 @@ std::string errnoText(int e);
 // Opens `path` (O_RDWR | O_NONBLOCK | O_CLOEXEC) and checks it is a character device.
 Expected<UniqueFd> openDevice(const std::string& path, std::string_view context);
 
-enum class Direction { capture, output };
+enum class Direction : std::uint8_t { capture, output };
 // VIDIOC_QUERYCAP: the node must do single-planar video capture (or output) and streaming I/O;
 // device_caps are the node's own when the driver sets V4L2_CAP_DEVICE_CAPS.
 Expected<void> checkCapabilities(int fd, Direction direction, std::string_view context);

@@ -1,11 +1,11 @@
 #include "camera/v4l2/v4l2_output.hpp"
 
-#include <errno.h>
 #include <fmt/format.h>
 #include <poll.h>
-#include <time.h>
 
 #include <algorithm>
+#include <cerrno>
+#include <ctime>
 #include <span>
 
 #include "camera/v4l2/v4l2_formats.hpp"

@@ -1,19 +1,18 @@
 #include "can/socketcan/socketcan_transmitter.hpp"
 
-#include <errno.h>
 #include <fcntl.h>
 #include <fmt/format.h>
 #include <linux/can.h>
 #include <linux/can/error.h>
 #include <linux/can/raw.h>
 #include <net/if.h>
-#include <string.h>
 #include <sys/ioctl.h>
 #include <sys/socket.h>
 
 #include <algorithm>
 #include <array>
 #include <cctype>
+#include <cerrno>
 #include <cstring>
 #include <utility>
 

@@ -2,12 +2,12 @@
 
 #include <fmt/format.h>
 #include <gpiod.h>
-#include <time.h>
 
 #include <algorithm>
 #include <array>
 #include <cerrno>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <string_view>
 #include <vector>
