@@ -54,6 +54,8 @@ struct SimulateOptions {
   std::optional<double> drop_probability;
   bool list = false;
   bool no_suspension = false;
+  bool structure = false;
+  bool no_structure = false;
   bool quiet = false;
   bool tags = false;
   sim::TagPlacement tag_placement;
@@ -80,7 +82,9 @@ int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
     std::fprintf(stderr, "trainmouse simulate: --scenario: %s\n", scenario.error().message.c_str());
     return kExitBadInput;
   }
-  sim::ScenarioOverrides ov{o.duration, o.start, o.frames, o.speed, o.drop_probability};
+  sim::ScenarioOverrides ov{o.duration,         o.start,     o.frames, o.speed,
+                            o.drop_probability, std::nullopt};
+  if (o.structure || o.no_structure) ov.structure = o.structure;
   if (auto r = sim::applyOverrides(*scenario, ov, cfg->track.rate_hz); !r) {
     std::fprintf(stderr, "trainmouse simulate: %s\n", r.error().message.c_str());
     return kExitBadInput;
@@ -180,6 +184,10 @@ int main(int argc, char** argv) {
   simulate->add_option("--speed", so.speed, "constant speed in km/h instead of the profile");
   simulate->add_option("--drop-probability", so.drop_probability, "dropped-frame probability");
   simulate->add_flag("--no-suspension", so.no_suspension, "no body bounce or pitch");
+  auto* structure = simulate->add_flag(
+      "--structure", so.structure,
+      "static structure beside the line (poles, noise walls, slopes, buildings)");
+  simulate->add_flag("--no-structure", so.no_structure, "no static structure")->excludes(structure);
   simulate->add_flag("--list", so.list, "list the scenarios");
   simulate->add_flag("-q,--quiet", so.quiet, "no progress messages");
   simulate->add_flag("--tags", so.tags,

@@ -49,6 +49,7 @@ enum class Stream : std::uint64_t {
   TrainLivery = 7,
   FineTexture = 8,
   TagSensorNoise = 9,
+  Structure = 10,
 };
 
 inline std::uint64_t streamKey(std::uint64_t seed, Stream s) {

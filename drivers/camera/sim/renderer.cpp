@@ -3,6 +3,7 @@
 #include <emmintrin.h>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <thread>
@@ -57,6 +58,17 @@ struct TrackRenderer::Frame {
   std::vector<double> pose;
   std::size_t stride = 0;  // 2 nn
   bool planes = false;     // any vertical plane at any instant
+  // Structure patches in view at some instant, with bounds of their image in normalised
+  // coordinates (the (x, y) of the rays, so exact for any lens distortion); per row, the ones
+  // whose bounds meet the row's.
+  struct Visible {
+    int index;
+    double x0, x1, y0, y1;
+  };
+  std::vector<Visible> visible;
+  std::vector<std::vector<int>> row_visible;  // indices into visible
+  // Samples on a train and on structure, per row (each row has one writer).
+  mutable std::vector<std::int64_t> row_train, row_structure;
 };
 
 namespace {
@@ -64,6 +76,32 @@ struct Ray {
   double dx, dy, dz, t, ge, gn;
   bool ground;
 };
+
+// Bounds of the image (normalised coordinates) of a convex polygon given in camera coordinates,
+// clipped to z >= z_near; false when none of it is in front of the camera.
+bool imageBounds(const std::array<Eigen::Vector3d, 4>& polygon, double& x0, double& x1, double& y0,
+                 double& y1) {
+  constexpr double z_near = 1e-6;
+  x0 = y0 = std::numeric_limits<double>::infinity();
+  x1 = y1 = -std::numeric_limits<double>::infinity();
+  bool any = false;
+  auto add = [&](const Eigen::Vector3d& p) {
+    const double x = p.x() / p.z(), y = p.y() / p.z();
+    x0 = std::min(x0, x);
+    x1 = std::max(x1, x);
+    y0 = std::min(y0, y);
+    y1 = std::max(y1, y);
+    any = true;
+  };
+  for (std::size_t i = 0; i < 4; ++i) {
+    const Eigen::Vector3d& a = polygon[i];
+    const Eigen::Vector3d& b = polygon[(i + 1) % 4];
+    if (a.z() >= z_near) add(a);
+    if ((a.z() >= z_near) != (b.z() >= z_near))
+      add(a + (b - a) * ((z_near - a.z()) / (b.z() - a.z())));
+  }
+  return any;
+}
 
 // Ray of normalised point (x, y) at instant k (0 <= k < 2 nn) and its rail-plane hit.
 inline Ray rayHit(const TrackRenderer::Frame& f, int k, double x, double y) {
@@ -123,8 +161,10 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
       alignment.toTrack(e[k], nw[k], s[0] + along / (1.0 - p.curvature * lateral), s[k], d[k]);
     }
   };
+  std::vector<int> cand(scene.structure ? scene.structure->size() : 0);
   for (int v = first_row; v < cam_.height; v += row_step) {
     float* out = radiance.ptr<float>(v);
+    std::int64_t train_samples = 0, structure_samples = 0;
     for (int u = 0; u < cam_.width; ++u) {
       const Eigen::Vector2d& c00 = corners_[static_cast<std::size_t>(v) * w + u];
       const Eigen::Vector2d& c10 = corners_[static_cast<std::size_t>(v) * w + u + 1];
@@ -207,7 +247,21 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
           ground += r.ground ? 1 : 0;
         }
       }
-      if (ground == nn && !frame.planes) {
+      // Structure patches whose image may hold a sample of this pixel: the samples lie in the
+      // convex hull of the pixel's corners.
+      int candidates = 0;
+      if (!frame.row_visible.empty()) {
+        const double px0 = std::min(std::min(c00.x(), c10.x()), std::min(c01.x(), c11.x()));
+        const double px1 = std::max(std::max(c00.x(), c10.x()), std::max(c01.x(), c11.x()));
+        const double py0 = std::min(std::min(c00.y(), c10.y()), std::min(c01.y(), c11.y()));
+        const double py1 = std::max(std::max(c00.y(), c10.y()), std::max(c01.y(), c11.y()));
+        for (const int i : frame.row_visible[static_cast<std::size_t>(v)]) {
+          const Frame::Visible& b = frame.visible[static_cast<std::size_t>(i)];
+          if (b.x1 < px0 || b.x0 > px1 || b.y1 < py0 || b.y0 > py1) continue;
+          cand[static_cast<std::size_t>(candidates++)] = b.index;
+        }
+      }
+      if (ground == nn && !frame.planes && candidates == 0) {
         // The common case: every sample sees the rail plane.
         const double *ss = ges.data(), *dd = gns.data();
         if (!straight) {
@@ -229,10 +283,10 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
         const double dz = ray.dz;
         double t_hit = dz < 0.0 ? ray.t : std::numeric_limits<double>::infinity();
         double value = scene.sky;
-        bool plane_hit = false;
+        bool plane_hit = false, train_hit = false;
+        const CameraPose& pose = scene.poses[static_cast<std::size_t>(k)];
+        const Eigen::Vector3d d(ray.dx, ray.dy, dz);
         if (frame.planes) {
-          const CameraPose& pose = scene.poses[static_cast<std::size_t>(k)];
-          const Eigen::Vector3d d(ray.dx, ray.dy, dz);
           for (const VerticalPlane& p : scene.planes[static_cast<std::size_t>(k)]) {
             // Plane through p.origin with horizontal normal perpendicular to p.dir.
             const double nx = -p.dir.y(), ny = p.dir.x();
@@ -248,7 +302,29 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
             t_hit = t;
             value = trainLivery(p.livery_key, along - p.u_min, qp.z());
             plane_hit = true;
+            train_hit = true;
           }
+        }
+        bool structure_hit = false;
+        for (int c = 0; c < candidates; ++c) {
+          const StructurePatch& p =
+              (*scene.structure)[static_cast<std::size_t>(cand[static_cast<std::size_t>(c)])];
+          const double denom = p.normal.dot(d);
+          if (denom == 0.0) continue;
+          const double t = p.normal.dot(p.origin - pose.C_w) / denom;
+          if (!(t > 0.0 && t < t_hit)) continue;
+          const Eigen::Vector3d rel = pose.C_w + t * d - p.origin;
+          const double pu = rel.dot(p.axis_u), pv = rel.dot(p.axis_v);
+          if (!p.inside(pu, pv)) continue;
+          t_hit = t;
+          value = structureReflectance(p, pu, pv);
+          plane_hit = true;
+          structure_hit = true;
+        }
+        if (structure_hit) {
+          ++structure_samples;
+        } else if (train_hit) {
+          ++train_samples;
         }
         if (!plane_hit && std::isfinite(t_hit)) {
           const auto c = static_cast<std::size_t>(count);
@@ -277,6 +353,8 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
       for (std::size_t q = 0; q < un; ++q) acc += values[q];
       out[u] = static_cast<float>(acc * inv_nn);
     }
+    frame.row_train[static_cast<std::size_t>(v)] = train_samples;
+    frame.row_structure[static_cast<std::size_t>(v)] = structure_samples;
   }
 }
 
@@ -291,7 +369,7 @@ void TrackRenderer::renderRowsAny(const Frame& frame, const FrameScene& scene, c
 }
 
 void TrackRenderer::render(const FrameScene& scene, const TrackBed& bed, const Alignment& alignment,
-                           cv::Mat& radiance) const {
+                           cv::Mat& radiance, RenderStats* stats) const {
   radiance.create(cam_.height, cam_.width, CV_32FC1);
   const int nn = n_ * n_;
   Frame frame;
@@ -305,9 +383,68 @@ void TrackRenderer::render(const FrameScene& scene, const TrackBed& bed, const A
       frame.pose[static_cast<std::size_t>(9 + i) * frame.stride + m] = pose.C_w(i);
   }
   for (const auto& p : scene.planes) frame.planes = frame.planes || !p.empty();
+  frame.row_train.assign(static_cast<std::size_t>(cam_.height), 0);
+  frame.row_structure.assign(static_cast<std::size_t>(cam_.height), 0);
+  if (scene.structure && !scene.structure->empty()) cullStructure(scene, frame);
   forInterleavedRows(cam_.height, threads_, [&](int first, int step) {
     renderRowsAny(frame, scene, bed, alignment, radiance, first, step);
   });
+  if (stats) {
+    *stats = RenderStats{};
+    stats->samples = static_cast<std::int64_t>(nn) * cam_.width * cam_.height;
+    for (int v = 0; v < cam_.height; ++v) {
+      stats->train_samples += frame.row_train[static_cast<std::size_t>(v)];
+      stats->structure_samples += frame.row_structure[static_cast<std::size_t>(v)];
+    }
+  }
+}
+
+void TrackRenderer::cullStructure(const FrameScene& scene, Frame& frame) const {
+  const std::vector<StructurePatch>& patches = *scene.structure;
+  for (std::size_t i = 0; i < patches.size(); ++i) {
+    Frame::Visible b{static_cast<int>(i), std::numeric_limits<double>::infinity(),
+                     -std::numeric_limits<double>::infinity(),
+                     std::numeric_limits<double>::infinity(),
+                     -std::numeric_limits<double>::infinity()};
+    bool seen = false;
+    for (const CameraPose& pose : scene.poses) {
+      std::array<Eigen::Vector3d, 4> cam;
+      for (int c = 0; c < 4; ++c)
+        cam[static_cast<std::size_t>(c)] =
+            pose.R_wc.transpose() * (patches[i].corner(c) - pose.C_w);
+      double x0 = 0.0, x1 = 0.0, y0 = 0.0, y1 = 0.0;
+      if (!imageBounds(cam, x0, x1, y0, y1)) continue;
+      seen = true;
+      b.x0 = std::min(b.x0, x0);
+      b.x1 = std::max(b.x1, x1);
+      b.y0 = std::min(b.y0, y0);
+      b.y1 = std::max(b.y1, y1);
+    }
+    if (!seen) continue;
+    // A margin for rounding: the bounds must hold every ray that can hit the patch.
+    const double m =
+        1e-9 * (1.0 + std::max({std::abs(b.x0), std::abs(b.x1), std::abs(b.y0), std::abs(b.y1)}));
+    b.x0 -= m;
+    b.x1 += m;
+    b.y0 -= m;
+    b.y1 += m;
+    frame.visible.push_back(b);
+  }
+  if (frame.visible.empty()) return;
+  frame.row_visible.resize(static_cast<std::size_t>(cam_.height));
+  const auto w = static_cast<std::size_t>(cam_.width + 1);
+  for (int v = 0; v < cam_.height; ++v) {
+    double y0 = std::numeric_limits<double>::infinity();
+    double y1 = -std::numeric_limits<double>::infinity();
+    for (std::size_t r = static_cast<std::size_t>(v); r <= static_cast<std::size_t>(v) + 1; ++r)
+      for (std::size_t u = 0; u < w; ++u) {
+        y0 = std::min(y0, corners_[r * w + u].y());
+        y1 = std::max(y1, corners_[r * w + u].y());
+      }
+    for (std::size_t i = 0; i < frame.visible.size(); ++i)
+      if (!(frame.visible[i].y1 < y0 || frame.visible[i].y0 > y1))
+        frame.row_visible[static_cast<std::size_t>(v)].push_back(static_cast<int>(i));
+  }
 }
 
 }  // namespace trainmouse::sim

@@ -1,13 +1,15 @@
 #pragma once
 // Exact rendering of the track camera: each sample of each pixel is a ray of the calibrated
 // camera (with its distortion) at its own instant of the exposure, intersected with the rail
-// plane or with a vertical plane in front of it (nearest wins); the pixel is the mean over
-// n x n samples, so edges are area-correct and motion blurs over the exposure.
+// plane, the vertical planes of passing trains and the static structure's planar patches
+// (nearest wins); the pixel is the mean over n x n samples, so edges are area-correct and motion
+// blurs over the exposure.
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
 #include <vector>
 
 #include "camera/sim/scenario.hpp"
+#include "camera/sim/structure.hpp"
 #include "camera/sim/track_bed.hpp"
 #include "core/geometry.hpp"
 
@@ -35,6 +37,18 @@ struct FrameScene {
   double s_guess = 0.0;                            // chainage of the vehicle, to start toTrack
   double heading = 0.0;                            // vehicle heading at mid-exposure
   double sky = 0.95;                               // radiance above the horizon
+  const std::vector<StructurePatch>* structure = nullptr;  // static, world frame; may be null
+};
+
+// What the samples of one frame saw (integer counts: the same whatever the thread count).
+struct RenderStats {
+  std::int64_t samples = 0;
+  std::int64_t train_samples = 0;      // on a passing train
+  std::int64_t structure_samples = 0;  // on static structure
+  double trainFraction() const { return samples ? double(train_samples) / double(samples) : 0.0; }
+  double structureFraction() const {
+    return samples ? double(structure_samples) / double(samples) : 0.0;
+  }
 };
 
 class TrackRenderer {
@@ -43,7 +57,7 @@ class TrackRenderer {
   int samplesPerAxis() const { return n_; }
   // Radiance (CV_32FC1, reflectance x light) averaged over each pixel and the exposure.
   void render(const FrameScene& scene, const TrackBed& bed, const Alignment& alignment,
-              cv::Mat& radiance) const;
+              cv::Mat& radiance, RenderStats* stats = nullptr) const;
   struct Frame;  // per-frame data shared by the render threads (internal)
 
  private:
@@ -53,6 +67,7 @@ class TrackRenderer {
   template <int N>  // samples per axis, 0: n_
   void renderRows(const Frame& frame, const FrameScene& scene, const TrackBed& bed,
                   const Alignment& alignment, cv::Mat& radiance, int first_row, int row_step) const;
+  void cullStructure(const FrameScene& scene, Frame& frame) const;
   CameraModel cam_;
   int n_;
   int threads_;

@@ -24,7 +24,7 @@ Scenario cruise(std::string name, std::string description, double speed_kmh, dou
 
 std::vector<std::string> scenarioNames() {
   return {"standstill-start", "cruise-80",    "accel-0-160", "brake-140-0",
-          "curve-r800",       "occlusion-80", "tunnel-100"};
+          "curve-r800",       "occlusion-80", "tunnel-100",  "passing-train"};
 }
 
 Expected<Scenario> builtinScenario(const std::string& name) {
@@ -53,6 +53,7 @@ Expected<Scenario> builtinScenario(const std::string& name) {
     Scenario s =
         cruise(name, "100 km/h through a left curve R=800 m with 80 m clothoids", 100.0, 36.0);
     s.curves = {{120.0, 80.0, 560.0, 800.0}};
+    s.structure.enabled = true;
     return s;
   }
   if (name == "occlusion-80") {
@@ -70,6 +71,25 @@ Expected<Scenario> builtinScenario(const std::string& name) {
         cruise(name, "100 km/h into a 400 m tunnel with slab track, out again", 100.0, 36.0);
     s.light_zones = {{150.0, 162.0, 0.4, 0.5}, {300.0, 700.0, 0.22, 3.0}};
     s.low_texture = {{320.0, 680.0, 0.15}};
+    return s;
+  }
+  if (name == "passing-train") {
+    // The middle of three tracks at 3.5 m centres: the trains' sides are 2.0 m from our centre
+    // line, the structure stands outside the outer tracks.
+    Scenario s = cruise(name,
+                        "100 km/h, straight, structure; an oncoming 400 m train on the left track "
+                        "and an overtaken 600 m freight on the right, sides 2.0 m away",
+                        100.0, 24.0);
+    const double v = kmh(100.0);
+    s.passing_trains = {
+        // Front beside the camera at 8 s, closing at 200 km/h: alongside from 8 to 15 s.
+        {0.0, 16.0 * v, -v, 400.0, 2.0, 0.15, 4.2},
+        // Rear 20 m ahead at 7 s, overtaken at 60 km/h relative.
+        {0.0, 7.0 * v + 20.0 - 7.0 * kmh(40.0) + 600.0, kmh(40.0), 600.0, -2.0, 0.15, 4.0},
+    };
+    s.structure.enabled = true;
+    s.structure.left_offset_m = 6.5;
+    s.structure.right_offset_m = 6.5;
     return s;
   }
   std::string names;
@@ -107,6 +127,7 @@ Expected<void> applyOverrides(Scenario& s, const ScenarioOverrides& o, double ra
           fmt::format("--drop-probability: must be in [0, 1), got {}", *o.drop_probability));
     s.drop_probability = *o.drop_probability;
   }
+  if (o.structure) s.structure.enabled = *o.structure;
   return {};
 }
 

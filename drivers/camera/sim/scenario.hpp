@@ -50,6 +50,17 @@ struct LowTexture {
   double contrast = 0.2;
 };
 
+// Static structure beside the line (drivers/camera/sim/structure.hpp): catenary poles on both
+// sides, noise walls, cutting slopes and buildings in sections of 240 m. Offsets are the nearest
+// face from the centre line; at 3 m or more the track bed the correlator sees stays free.
+struct StructureLayout {
+  bool enabled = false;
+  double left_offset_m = 3.5;   // + left
+  double right_offset_m = 3.5;  // to the right, positive
+  double pole_spacing_m = 55.0;
+  double first_pole_s = 20.0;
+};
+
 struct Scenario {
   std::string name;
   std::string description;
@@ -61,6 +72,7 @@ struct Scenario {
   std::vector<PassingTrain> passing_trains;
   std::vector<LightZone> light_zones;
   std::vector<LowTexture> low_texture;
+  StructureLayout structure;
   double drop_probability = 0.002;   // per frame, never the first
   double timestamp_jitter_ns = 0.0;  // rms of capture-time jitter
 };
@@ -74,6 +86,7 @@ struct ScenarioOverrides {
   std::optional<std::int64_t> frames;  // at the camera rate: sets the duration
   std::optional<double> speed_kmh;     // constant speed instead of the profile
   std::optional<double> drop_probability;
+  std::optional<bool> structure;  // switch the static structure on or off
 };
 // Checks and applies overrides (start in [0, duration), duration > 0, frames >= 1, speed in
 // [-200, 200] km/h).
@@ -99,6 +112,8 @@ class Alignment {
   Point at(double s) const;
   double curvatureAt(double s) const;  // exact, from the curve list
   bool straight() const { return curves_.empty(); }
+  double minS() const { return min_s_; }
+  double maxS() const { return min_s_ + step_ * static_cast<double>(table_.size() - 2); }
   // World point -> (chainage, signed lateral offset, + left), starting from a guess of s.
   void toTrack(double e, double n, double s_guess, double& s, double& d) const;
 

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 
 #include "camera/sim/random.hpp"
 #include "camera/sim/sensor.hpp"
@@ -28,7 +29,9 @@ TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
            TrackBedParams{config.track_gauge_m, config.simulator.texture_m_per_px,
                           options.vary_tiles, options.sleepers, options.rails, 0.6, 0.26, 2.6,
                           0.072, scenario_.light_zones, scenario_.low_texture}),
-      renderer_(camera_, config.simulator.supersampling, config.simulator.threads) {
+      renderer_(camera_, config.simulator.supersampling, config.simulator.threads),
+      structure_(buildStructure(scenario_.structure, alignment_, alignment_.minS(),
+                                alignment_.maxS(), options.seed)) {
   const double rate = config_.track.rate_hz;
   first_frame_ = static_cast<std::int64_t>(std::ceil(scenario_.start_s * rate - 1e-9));
   frame_slots_ = static_cast<std::int64_t>(std::floor(scenario_.duration_s * rate)) + 1;
@@ -87,7 +90,7 @@ CameraPose TrackSimulation::cameraPose(double t) const {
   return motion_.cameraPose(camera_.mount, t);
 }
 
-GroundTruthRow TrackSimulation::groundTruth(std::int64_t frame) const {
+GroundTruthRow TrackSimulation::groundTruth(std::int64_t frame, const RenderStats* stats) const {
   const std::int64_t t_ns = captureTimeNs(frame);
   const double t = static_cast<double>(t_ns - kStartNs) * 1e-9;
   const VehicleState st = stateAt(t);
@@ -97,11 +100,20 @@ GroundTruthRow TrackSimulation::groundTruth(std::int64_t frame) const {
   row.v_mps = st.along.v_mps;
   row.lateral_m = 0.0;
   row.heading_rad = st.track.heading;
-  row.yaw_rate_rps = alignment_.curvatureAt(st.along.s_m) * st.along.v_mps;
-  row.extra = {
-      st.along.a_mps2,   st.bounce_m,
-      st.body_pitch_rad, st.track.e,
-      st.track.n,        static_cast<double>(bed_.light(st.along.s_m + camera_.mount.x_m + 8.0))};
+  // d/dt of heading_rad as rendered: the alignment's curvature at s (the table's, which is the
+  // exact one but within the 5 cm steps where a clothoid begins or ends) times the speed.
+  row.yaw_rate_rps = st.track.curvature * st.along.v_mps;
+  constexpr double nan = std::numeric_limits<double>::quiet_NaN();
+  row.extra = {st.along.a_mps2,
+               st.bounce_m,
+               st.body_pitch_rad,
+               st.track.e,
+               st.track.n,
+               static_cast<double>(bed_.light(st.along.s_m + camera_.mount.x_m + 8.0)),
+               st.body_pitch_rate_rps,
+               0.0,
+               stats ? stats->trainFraction() : nan,
+               stats ? stats->structureFraction() : nan};
   return row;
 }
 
@@ -138,6 +150,7 @@ FrameScene TrackSimulation::scene(std::int64_t frame) const {
       sc.planes[static_cast<std::size_t>(k)].push_back(plane);
     }
   }
+  if (!structure_.empty()) sc.structure = &structure_;
   sc.mid = cameraPose(t_mid);
   const VehicleState st = stateAt(t_mid);
   sc.s_guess = st.along.s_m;
@@ -145,8 +158,9 @@ FrameScene TrackSimulation::scene(std::int64_t frame) const {
   return sc;
 }
 
-void TrackSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance) const {
-  renderer_.render(scene(frame), bed_, alignment_, radiance);
+void TrackSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance,
+                                     RenderStats* stats) const {
+  renderer_.render(scene(frame), bed_, alignment_, radiance, stats);
 }
 
 void TrackSimulation::sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const {
@@ -156,9 +170,9 @@ void TrackSimulation::sensor(std::int64_t frame, const cv::Mat& radiance, cv::Ma
       radiance, image);
 }
 
-void TrackSimulation::render(std::int64_t frame, cv::Mat& image) const {
+void TrackSimulation::render(std::int64_t frame, cv::Mat& image, RenderStats* stats) const {
   cv::Mat radiance;
-  renderRadiance(frame, radiance);
+  renderRadiance(frame, radiance, stats);
   sensor(frame, radiance, image);
 }
 
@@ -200,7 +214,8 @@ Expected<SimulationSummary> simulate(
       ++summary.frames_dropped;
       continue;
     }
-    (*sim)->render(k, image);
+    RenderStats stats;
+    (*sim)->render(k, image, &stats);
     FrameEntry entry;
     entry.frame = k;
     entry.t_ns = (*sim)->captureTimeNs(k);
@@ -208,7 +223,7 @@ Expected<SimulationSummary> simulate(
     entry.gain_db = config.track.gain_db;
     if (auto r = writer->writeFrame(SequenceCamera::Track, entry, image); !r)
       return std::unexpected(r.error());
-    const GroundTruthRow gt = (*sim)->groundTruth(k);
+    const GroundTruthRow gt = (*sim)->groundTruth(k, &stats);
     if (auto r = writer->writeGroundTruth(gt); !r) return std::unexpected(r.error());
     if (first) s_first = gt.s_m;
     s_last = gt.s_m;

@@ -20,9 +20,21 @@
 
 namespace trainmouse::sim {
 
-// Extra columns of groundtruth.csv after the six of FORMATS.md.
-inline const std::vector<std::string> kGroundTruthExtraColumns = {
-    "a_mps2", "bounce_m", "body_pitch_rad", "e_m", "n_m", "light"};
+// Extra columns of groundtruth.csv after the six of FORMATS.md. The body's rotation rates in the
+// vehicle frame: pitch about +y (nose down positive, as body_pitch_rad), roll about +x (the
+// simulator has no body roll: 0); yaw is yaw_rate_rps. occluded_fraction / structure_fraction:
+// share of the track camera's samples (pixels x supersamples over the exposure) on a passing
+// train / on static structure.
+inline const std::vector<std::string> kGroundTruthExtraColumns = {"a_mps2",
+                                                                  "bounce_m",
+                                                                  "body_pitch_rad",
+                                                                  "e_m",
+                                                                  "n_m",
+                                                                  "light",
+                                                                  "pitch_rate_rps",
+                                                                  "roll_rate_rps",
+                                                                  "occluded_fraction",
+                                                                  "structure_fraction"};
 
 struct TrackSimulationOptions {
   std::uint64_t seed = 1;
@@ -53,14 +65,18 @@ class TrackSimulation {
   bool dropped(std::int64_t frame) const;
   std::int64_t captureTimeNs(std::int64_t frame) const;  // mid-exposure
   VehicleState stateAt(double t_s) const { return motion_.stateAt(t_s); }
-  GroundTruthRow groundTruth(std::int64_t frame) const;
+  // With the render's stats for the fractions of the image on trains and structure; without,
+  // those two columns are NaN (not writable: simulate() always has them).
+  GroundTruthRow groundTruth(std::int64_t frame, const RenderStats* stats = nullptr) const;
   // Camera pose in the world at time t (body motion included).
   CameraPose cameraPose(double t_s) const;
   FrameScene scene(std::int64_t frame) const;
   // Radiance before the sensor (CV_32F), and the sensor's output (CV_8U or CV_16U).
-  void renderRadiance(std::int64_t frame, cv::Mat& radiance) const;
+  void renderRadiance(std::int64_t frame, cv::Mat& radiance, RenderStats* stats = nullptr) const;
   void sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const;
-  void render(std::int64_t frame, cv::Mat& image) const;
+  void render(std::int64_t frame, cv::Mat& image, RenderStats* stats = nullptr) const;
+  // The static structure (empty unless the scenario's structure is enabled).
+  const std::vector<StructurePatch>& structure() const { return structure_; }
 
  private:
   TrackSimulation(const Config& config, Scenario scenario, const TrackSimulationOptions& options,
@@ -73,6 +89,7 @@ class TrackSimulation {
   const Alignment& alignment_;  // motion_'s
   TrackBed bed_;
   TrackRenderer renderer_;
+  std::vector<StructurePatch> structure_;
   std::int64_t first_frame_ = 0;
   std::int64_t frame_slots_ = 0;
 };

@@ -39,8 +39,9 @@ VehicleState VehicleMotion::stateAt(double t) const {
     const auto& p = params_;
     st.bounce_m =
         p.bounce_amplitude_m * std::sin(kTwoPi * p.bounce_frequency_hz * t + bounce_phase_);
-    st.body_pitch_rad =
-        p.pitch_amplitude_rad * std::sin(kTwoPi * p.pitch_frequency_hz * t + pitch_phase_);
+    const double w = kTwoPi * p.pitch_frequency_hz;
+    st.body_pitch_rad = p.pitch_amplitude_rad * std::sin(w * t + pitch_phase_);
+    st.body_pitch_rate_rps = p.pitch_amplitude_rad * w * std::cos(w * t + pitch_phase_);
   }
   return st;
 }

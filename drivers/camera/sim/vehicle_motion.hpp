@@ -15,6 +15,7 @@ struct VehicleState {
   Alignment::Point track;  // of the vehicle's reference point
   double bounce_m = 0.0;
   double body_pitch_rad = 0.0;
+  double body_pitch_rate_rps = 0.0;  // d/dt body_pitch_rad (nose down positive: about +y left)
 };
 
 class VehicleMotion {
