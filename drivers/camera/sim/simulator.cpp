@@ -163,6 +163,11 @@ void TrackSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance,
   renderer_.render(scene(frame), bed_, alignment_, radiance, stats);
 }
 
+void TrackSimulation::renderScene(const FrameScene& scene, cv::Mat& radiance,
+                                  RenderStats* stats) const {
+  renderer_.render(scene, bed_, alignment_, radiance, stats);
+}
+
 void TrackSimulation::sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const {
   applySensor(
       config_.simulator, camera_, options_.noise,

@@ -73,6 +73,9 @@ class TrackSimulation {
   FrameScene scene(std::int64_t frame) const;
   // Radiance before the sensor (CV_32F), and the sensor's output (CV_8U or CV_16U).
   void renderRadiance(std::int64_t frame, cv::Mat& radiance, RenderStats* stats = nullptr) const;
+  // Radiance of a scene of one's own (e.g. scene(frame) with other structure), on this
+  // simulation's track bed and alignment.
+  void renderScene(const FrameScene& scene, cv::Mat& radiance, RenderStats* stats = nullptr) const;
   void sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const;
   void render(std::int64_t frame, cv::Mat& image, RenderStats* stats = nullptr) const;
   // The static structure (empty unless the scenario's structure is enabled).
