@@ -278,7 +278,7 @@ sim::Scenario cutScenario(const std::string& name, std::int64_t frames) {
   auto s = sim::builtinScenario(name);
   EXPECT_TRUE(s) << s.error().message;
   EXPECT_TRUE(sim::applyOverrides(
-      *s, {std::nullopt, std::nullopt, frames, std::nullopt, std::nullopt}, 60.0));
+      *s, {std::nullopt, std::nullopt, frames, std::nullopt, std::nullopt, std::nullopt}, 60.0));
   return *s;
 }
 
@@ -356,7 +356,8 @@ TEST_F(SimulatorOutput, ValidateAcceptsWhatSimulateWrites) {
 TEST_F(SimulatorOutput, ACutFromTheMiddleKeepsScenarioTimeAndFrameNumbers) {
   Config cfg = smallConfig(160, 128, 350.0);
   auto s = *sim::builtinScenario("brake-140-0");
-  ASSERT_TRUE(sim::applyOverrides(s, {std::nullopt, 20.0, 5, std::nullopt, 0.0}, 60.0));
+  ASSERT_TRUE(
+      sim::applyOverrides(s, {std::nullopt, 20.0, 5, std::nullopt, 0.0, std::nullopt}, 60.0));
   ASSERT_TRUE(sim::simulate(cfg, s, {}, root_ / "cut"));
   auto r = SequenceReader::open(root_ / "cut");
   ASSERT_TRUE(r) << r.error().message;
@@ -384,16 +385,16 @@ TEST(SimulatorScenario, UnknownScenarioAndBadOverridesAreRejected) {
   ASSERT_FALSE(s);
   EXPECT_NE(s.error().message.find("cruise-80"), std::string::npos) << "lists the known ones";
   auto c = *sim::builtinScenario("cruise-80");
-  EXPECT_FALSE(
-      sim::applyOverrides(c, {-1.0, std::nullopt, std::nullopt, std::nullopt, std::nullopt}, 60.0));
-  EXPECT_FALSE(
-      sim::applyOverrides(c, {std::nullopt, std::nullopt, 0, std::nullopt, std::nullopt}, 60.0));
   EXPECT_FALSE(sim::applyOverrides(
-      c, {std::nullopt, std::nullopt, std::nullopt, 500.0, std::nullopt}, 60.0));
-  EXPECT_FALSE(
-      sim::applyOverrides(c, {std::nullopt, std::nullopt, std::nullopt, std::nullopt, 1.0}, 60.0));
-  EXPECT_FALSE(
-      sim::applyOverrides(c, {std::nullopt, 45.0, std::nullopt, std::nullopt, std::nullopt}, 60.0))
+      c, {-1.0, std::nullopt, std::nullopt, std::nullopt, std::nullopt, std::nullopt}, 60.0));
+  EXPECT_FALSE(sim::applyOverrides(
+      c, {std::nullopt, std::nullopt, 0, std::nullopt, std::nullopt, std::nullopt}, 60.0));
+  EXPECT_FALSE(sim::applyOverrides(
+      c, {std::nullopt, std::nullopt, std::nullopt, 500.0, std::nullopt, std::nullopt}, 60.0));
+  EXPECT_FALSE(sim::applyOverrides(
+      c, {std::nullopt, std::nullopt, std::nullopt, std::nullopt, 1.0, std::nullopt}, 60.0));
+  EXPECT_FALSE(sim::applyOverrides(
+      c, {std::nullopt, 45.0, std::nullopt, std::nullopt, std::nullopt, std::nullopt}, 60.0))
       << "start beyond the end of cruise-80";
 }
 
