@@ -69,6 +69,9 @@ constexpr double kSection = 240.0;  // m: one kind of surroundings per section
 std::uint64_t u64(double x) {
   return static_cast<std::uint64_t>(static_cast<std::int64_t>(x));
 }
+std::uint64_t u64(long long x) {
+  return static_cast<std::uint64_t>(x);
+}
 
 // A key per patch from what it is and where, so that a longer scenario keeps the textures.
 std::uint64_t patchKey(std::uint64_t structure_key, StructureKind kind, double side, double s) {
