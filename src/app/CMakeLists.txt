@@ -6,12 +6,16 @@ target_link_libraries(trainmouse_replay
 
 # `trainmouse run`: the only place where concrete drivers meet the pipeline.
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
-add_library(trainmouse_daemon daemon.cpp camera_sources.cpp)
+add_library(trainmouse_daemon daemon.cpp camera_sources.cpp recording_tools.cpp)
 target_link_libraries(trainmouse_daemon
   PUBLIC trainmouse_core trainmouse_pipeline
-  PRIVATE trainmouse_replay trainmouse_output trainmouse_replay_source trainmouse_sim trainmouse_v4l2
+  PRIVATE trainmouse_replay trainmouse_output trainmouse_recording trainmouse_replay_source trainmouse_sim trainmouse_v4l2
           trainmouse_aravis trainmouse_gpiod
           trainmouse_socketcan PkgConfig::SYSTEMD Threads::Threads)
+
+# `trainmouse report` runs scripts/report.py of this tree (TRAINMOUSE_SCRIPTS overrides).
+target_compile_definitions(trainmouse_daemon PRIVATE
+  TRAINMOUSE_SCRIPTS_DIR="${PROJECT_SOURCE_DIR}/scripts")
 
 add_executable(trainmouse main.cpp)
 target_link_libraries(trainmouse PRIVATE trainmouse_daemon trainmouse_replay trainmouse_core

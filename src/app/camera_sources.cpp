@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 
 #include "camera/aravis/aravis_camera.hpp"
+#include "camera/replay/recording_source.hpp"
 #include "camera/replay/sequence_source.hpp"
 #include "camera/sim/simulated_camera.hpp"
 #include "camera/v4l2/v4l2_camera.hpp"
@@ -17,6 +18,13 @@ Expected<std::unique_ptr<CameraSource>> makeCameraSource(const Config& config,
   if (camera.driver == "replay") {
     if (camera.device.empty())
       return fail(fmt::format("{}.device: the replay driver needs a sequence directory", role));
+    if (isRecordingDirectory(camera.device)) {
+      auto s = replay::RecordingSource::open(
+          camera.device, tags ? recording::RecordCamera::tags : recording::RecordCamera::track,
+          camera, camera.replay_rate, role);
+      if (!s) return std::unexpected(s.error());
+      return std::unique_ptr<CameraSource>(std::move(*s));
+    }
     auto s = replay::SequenceSource::open(camera.device,
                                           tags ? SequenceCamera::Tags : SequenceCamera::Track,
                                           camera, camera.replay_rate, role);
@@ -47,6 +55,11 @@ Expected<std::unique_ptr<CameraSource>> makeCameraSource(const Config& config,
     return std::unique_ptr<CameraSource>(std::move(*s));
   }
   return fail(fmt::format("{}.driver: unknown driver '{}'", role, camera.driver));
+}
+
+bool isRecordingDirectory(const std::filesystem::path& dir) {
+  std::error_code ec;
+  return std::filesystem::is_regular_file(dir / recording::kStreamFile, ec);
 }
 
 Expected<std::unique_ptr<DigitalIo>> makeDigitalIo(const Config& config) {

@@ -1,5 +1,6 @@
 #pragma once
 // The one place that turns the config's driver names into concrete drivers.
+#include <filesystem>
 #include <memory>
 #include <string>
 
@@ -13,6 +14,9 @@ namespace trainmouse::app {
 Expected<std::unique_ptr<CameraSource>> makeCameraSource(const Config& config,
                                                          const CameraConfig& camera,
                                                          const std::string& role);
+
+// A trainmouse recording (frames.tmrec inside) rather than a sequence directory.
+bool isRecordingDirectory(const std::filesystem::path& dir);
 
 // nullptr when gpio.enabled is false.
 Expected<std::unique_ptr<DigitalIo>> makeDigitalIo(const Config& config);

@@ -5,13 +5,16 @@
 #include <sys/resource.h>
 #include <systemd/sd-daemon.h>
 #include <time.h>
+#include <unistd.h>
 
 #include <atomic>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <fstream>
 #include <memory>
+#include <sstream>
 #include <thread>
 
 #include "app/camera_sources.hpp"
@@ -28,6 +31,8 @@
 #include "pipeline/navigation_loop.hpp"
 #include "pipeline/realtime.hpp"
 #include "pipeline/trigger_generator.hpp"
+#include "recording/recording_reader.hpp"
+#include "recording/recording_tap.hpp"
 
 namespace trainmouse::app {
 
@@ -122,6 +127,60 @@ class RecordWriter {
   std::jthread thread_;
 };
 
+// The recorder of --record: the calibration and config in force, a lane per camera that runs.
+Expected<std::shared_ptr<recording::RecordingWriter>> makeRecorder(const Config& config,
+                                                                   const RunOptions& o) {
+  recording::RecorderSetup setup;
+  setup.calibration.track_gauge_m = config.track_gauge_m;
+  setup.calibration.track = config.track.model;
+  std::optional<PixelFormat> storage;
+  if (!o.record_storage.empty()) {
+    storage = parsePixelFormat(o.record_storage);
+    if (!storage || !recording::isStorageFormat(*storage))
+      return fail(fmt::format("storage '{}' is not mono8, mono16, mono10p or mono12p",
+                              o.record_storage));
+  }
+  setup.cameras.push_back({recording::RecordCamera::track, config.track.model.width,
+                           config.track.model.height, config.track.model.bit_depth, storage,
+                           o.record_slots});
+  if (config.tags.enabled && config.tag_detector.enabled) {
+    setup.calibration.tags = config.tags.model;
+    setup.cameras.push_back({recording::RecordCamera::tags, config.tags.model.width,
+                             config.tags.model.height, config.tags.model.bit_depth, storage,
+                             o.record_slots});
+  }
+  setup.config_name = o.config_file.string();
+  std::ifstream in(o.config_file, std::ios::binary);
+  std::stringstream text;
+  text << in.rdbuf();
+  if (!in) return fail(fmt::format("{}: cannot read the config to record it", setup.config_name));
+  setup.config_text = text.str();
+  auto w = recording::RecordingWriter::create(o.record, setup);
+  if (!w) return std::unexpected(w.error());
+  return std::shared_ptr<recording::RecordingWriter>(std::move(*w));
+}
+
+// The tag map a recording carries (tagmap.csv attachment), if any.
+Expected<std::vector<TagMapEntry>> recordedTagMap(const recording::RecordingReader& r) {
+  for (const auto& a : r.attachments()) {
+    if (a.name != "tagmap.csv") continue;
+    // readTagMap() reads files: give it the attachment as one.
+    char tmpl[] = "/tmp/trainmouse-tagmap-XXXXXX";
+    const int fd = mkstemp(tmpl);
+    if (fd < 0) return fail(fmt::format("{}: tagmap.csv: no temporary file", r.name()));
+    const bool ok = ::write(fd, a.bytes.data(), a.bytes.size()) ==
+                    static_cast<ssize_t>(a.bytes.size());
+    ::close(fd);
+    auto map = ok ? readTagMap(tmpl) : fail("write failed");
+    std::filesystem::remove(tmpl);
+    if (!map)
+      return fail(fmt::format("{}: byte {}: tagmap.csv attachment: {}", r.name(), a.offset,
+                              map.error().message));
+    return std::move(*map);
+  }
+  return std::vector<TagMapEntry>{};
+}
+
 void notify(const std::string& message) {
   // Returns 0 without NOTIFY_SOCKET: not run by systemd.
   if (const int r = sd_notify(0, message.c_str()); r < 0)
@@ -153,7 +212,26 @@ int runDaemon(Config config, const RunOptions& o) {
   const bool deterministic = (config.track.driver == "replay" || config.track.driver == "sim") &&
                              config.track.replay_rate == 0.0;
 
-  if (config.track.driver == "replay") {
+  std::optional<recording::RecordingReader> recorded;  // replaying a recording
+  if (config.track.driver == "replay" && isRecordingDirectory(config.track.device)) {
+    auto reader = recording::RecordingReader::open(config.track.device);
+    if (!reader) {
+      std::fprintf(stderr, "trainmouse run: cameras.track.device: %s\n",
+                   reader.error().message.c_str());
+      return kExitBadInput;
+    }
+    if (!reader->calibration()) {
+      std::fprintf(stderr, "trainmouse run: %s: no calibration record\n", reader->name().c_str());
+      return kExitBadInput;
+    }
+    const auto mismatches =
+        calibrationMismatches(*reader->calibration(), reader->name() + " (calibration)", config);
+    if (!mismatches.empty()) {
+      for (const auto& m : mismatches) std::fprintf(stderr, "trainmouse run: %s\n", m.c_str());
+      return kExitBadInput;
+    }
+    recorded.emplace(std::move(*reader));
+  } else if (config.track.driver == "replay") {
     auto reader = SequenceReader::open(config.track.device);
     if (!reader) {
       std::fprintf(stderr, "trainmouse run: cameras.track.device: %s\n",
@@ -204,6 +282,24 @@ int runDaemon(Config config, const RunOptions& o) {
     return kExitBadInput;
   }
 
+  // --record: created before the CAN log, which goes into its directory.
+  std::shared_ptr<recording::RecordingWriter> recorder;
+  recording::RecordingTap* track_tap = nullptr;  // observers: the acquisitions own the taps
+  std::filesystem::path can_log_path = o.can_log;
+  if (!o.record.empty()) {
+    auto r = makeRecorder(config, o);
+    if (!r) {
+      std::fprintf(stderr, "trainmouse run: --record: %s\n", r.error().message.c_str());
+      return kExitBadInput;
+    }
+    recorder = std::move(*r);
+    auto tap = std::make_unique<recording::RecordingTap>(std::move(*track_source), recorder,
+                                                         recording::RecordCamera::track);
+    track_tap = tap.get();
+    *track_source = std::move(tap);
+    if (can_log_path.empty()) can_log_path = o.record / recording::kCanLogFile;
+  }
+
   std::FILE* csv = nullptr;
   if (!o.output.empty()) {
     csv = std::fopen(o.output.c_str(), "wb");
@@ -216,8 +312,8 @@ int runDaemon(Config config, const RunOptions& o) {
     std::fwrite(header.data(), 1, header.size(), csv);
   }
   std::optional<CandumpWriter> can_log;
-  if (!o.can_log.empty()) {
-    auto w = CandumpWriter::open(o.can_log, config.can.interface);
+  if (!can_log_path.empty()) {
+    auto w = CandumpWriter::open(can_log_path, config.can.interface);
     if (!w) {
       if (csv) std::fclose(csv);
       std::fprintf(stderr, "trainmouse run: %s\n", w.error().message.c_str());
@@ -237,6 +333,7 @@ int runDaemon(Config config, const RunOptions& o) {
       "cameras.track", std::move(*track_source), config.track,
       pipeline::ThreadSettings{"tm-cam-track", rt.acquisition_priority, rt.acquisition_cpu},
       deterministic);
+  if (track_tap) track_tap->setDropTarget(&track.channel().scratch());
 
   const double period_s = 1.0 / config.track.rate_hz;
   pipeline::LoopOptions lo;
@@ -274,7 +371,16 @@ int runDaemon(Config config, const RunOptions& o) {
       }
     std::filesystem::path sequence_map;
     bool sequence_has_tags = true;
-    if (config.tags.driver == "replay") {
+    std::vector<TagMapEntry> recorded_map;
+    if (config.tags.driver == "replay" && recorded) {
+      sequence_has_tags = !recorded->frames(recording::RecordCamera::tags).empty();
+      auto m = recordedTagMap(*recorded);
+      if (!m) {
+        std::fprintf(stderr, "trainmouse run: %s\n", m.error().message.c_str());
+        return kExitBadInput;
+      }
+      recorded_map = std::move(*m);
+    } else if (config.tags.driver == "replay") {
       const std::filesystem::path dir = config.tags.device;
       if (std::filesystem::exists(dir / "tagmap.csv")) sequence_map = dir / "tagmap.csv";
       sequence_has_tags = std::filesystem::exists(dir / "tags" / "frames.csv");
@@ -288,6 +394,14 @@ int runDaemon(Config config, const RunOptions& o) {
       std::vector<TagMapEntry> sim_map;
       if (const auto* simulated = dynamic_cast<const sim::SimulatedTagCamera*>(source->get()))
         sim_map = simulated->tagMap();
+      if (!recorded_map.empty()) sim_map = std::move(recorded_map);
+      recording::RecordingTap* tag_tap = nullptr;
+      if (recorder) {
+        auto tap = std::make_unique<recording::RecordingTap>(std::move(*source), recorder,
+                                                             recording::RecordCamera::tags);
+        tag_tap = tap.get();
+        *source = std::move(tap);
+      }
       auto localiser = makeTagLocaliser(config, sequence_map, sim_map);
       if (!localiser) {
         std::fprintf(stderr, "trainmouse run: %s\n", localiser.error().message.c_str());
@@ -301,6 +415,7 @@ int runDaemon(Config config, const RunOptions& o) {
           "cameras.tags", std::move(*source), config.tags,
           pipeline::ThreadSettings{"tm-cam-tags", rt.acquisition_priority, rt.acquisition_cpu},
           deterministic);
+      if (tag_tap) tag_tap->setDropTarget(&tag_camera->channel().scratch());
       tag_worker.emplace(tag_camera->channel(), *tag_fixes,
                          pipeline::ThreadSettings{"tm-tags", rt.tag_priority, rt.tag_cpu});
       outputs.tag_camera = &*tag_camera;
@@ -432,6 +547,18 @@ int runDaemon(Config config, const RunOptions& o) {
   if (tag_worker) tag_worker->stop();
   loop_thread.join();
   if (io && *io) (*io)->releaseSafe();
+  if (recorder) {
+    if (auto r = recorder->finish(); !r) {
+      log->error("--record: {}", r.error().message);
+      exit_code = kExitFailed;
+    }
+    for (const auto cam : {recording::RecordCamera::track, recording::RecordCamera::tags}) {
+      const auto c = recorder->counters(cam);
+      if (c.submitted > 0 || cam == recording::RecordCamera::track)
+        log->info("recorded {} camera: {} frames offered, {} written, {} dropped (disk behind)",
+                  recording::cameraName(cam), c.submitted, c.written, c.dropped);
+    }
+  }
   if (writer)
     if (auto e = writer->finish()) {
       log->error("{}", *e);

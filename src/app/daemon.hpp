@@ -4,6 +4,7 @@
 // loop on its own thread and does the service's housekeeping on the main thread: signals
 // (SIGTERM/SIGINT stop within a second, SIGHUP re-reads the config), sd_notify (READY, STATUS,
 // WATCHDOG while the loop's heartbeat moves, STOPPING), state changes in the log.
+#include <cstddef>
 #include <cstdint>
 #include <filesystem>
 #include <optional>
@@ -23,6 +24,11 @@ struct RunOptions {
   double duration_s = 0.0;            // stop after this long; 0: no limit
   std::string log_level;              // the command line's --log-level, kept over a reload
   bool summary = true;                // print the run's statistics at the end
+  // A recording of every camera frame, the config, the calibration and (as can.log, unless
+  // can_log is given) the CAN frames sent: the bench replays it (src/recording).
+  std::filesystem::path record;
+  std::string record_storage;  // "": the tightest lossless packing; else mono8/mono16/...
+  std::size_t record_slots = 32;  // frames in flight to the disk per camera
 };
 
 int runDaemon(Config config, const RunOptions& options);

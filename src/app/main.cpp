@@ -10,6 +10,7 @@
 
 #include "app/daemon.hpp"
 #include "app/detect_tags.hpp"
+#include "app/recording_tools.hpp"
 #include "app/replay.hpp"
 #include "camera/sim/simulator.hpp"
 #include "core/config.hpp"
@@ -142,6 +143,20 @@ int runRun(const GlobalOptions& g, app::RunOptions o) {
   return app::runDaemon(std::move(*cfg), o);
 }
 
+int runRecord(const GlobalOptions& g, app::RecordOptions o) {
+  auto cfg = loadConfigAndLogging(g);
+  if (!cfg) return kExitBadInput;
+  o.config_file = g.config_file;
+  return app::runRecord(std::move(*cfg), o);
+}
+
+int runConvert(const GlobalOptions& g, app::ConvertOptions o) {
+  auto cfg = loadConfigAndLogging(g);
+  if (!cfg) return kExitBadInput;
+  o.config_file = g.config_file;
+  return app::runConvert(*cfg, o);
+}
+
 int runDetectTags(const GlobalOptions& g, const app::DetectTagsOptions& o) {
   auto cfg = loadConfigAndLogging(g);
   if (!cfg) return kExitBadInput;
@@ -247,6 +262,49 @@ int main(int argc, char** argv) {
   run->add_flag(
       "--no-summary", [&](std::int64_t) { run_opts.summary = false; },
       "print no statistics at the end");
+  run->add_option("--record", run_opts.record,
+                  "also record every camera frame, the config, the calibration and the CAN "
+                  "frames sent (DIR/can.log) into this new directory, for the bench");
+  run->add_option("--record-storage", run_opts.record_storage,
+                  "pixel storage of --record: mono8, mono16, mono10p, mono12p (default: the "
+                  "tightest lossless one for the bit depth)");
+  run->add_option("--record-slots", run_opts.record_slots,
+                  "frames in flight to the disk per camera before the recorder drops")
+      ->check(CLI::Range(2, 4096))
+      ->capture_default_str();
+
+  trainmouse::app::RecordOptions rec_opts;
+  auto* record = app.add_subcommand(
+      "record", "record the configured cameras (frames, config, calibration) and nothing else");
+  record->add_option("DIR", rec_opts.out, "new recording directory")->required();
+  record->add_option("--storage", rec_opts.storage,
+                     "pixel storage: mono8, mono16, mono10p, mono12p (default: tightest lossless)");
+  record->add_option("--slots", rec_opts.slots, "frames in flight to the disk per camera")
+      ->check(CLI::Range(2, 4096))
+      ->capture_default_str();
+  record->add_option("--duration", rec_opts.duration_s, "stop after this many seconds")
+      ->check(CLI::Range(0.0, 1e9));
+  record->add_option("--frames", rec_opts.max_frames, "stop after this many track frames");
+
+  trainmouse::app::ConvertOptions conv_opts;
+  auto* convert = app.add_subcommand(
+      "convert", "recording -> sequence directory, or sequence directory -> recording");
+  convert->add_option("IN", conv_opts.in, "a recording or a sequence directory")->required();
+  convert->add_option("OUT", conv_opts.out, "the new directory (must not exist or be empty)")
+      ->required();
+  convert->add_option("--storage", conv_opts.storage,
+                      "sequence -> recording: pixel storage (default: tightest lossless)");
+  convert->add_flag("--keep-loop-dropped", conv_opts.keep_loop_dropped,
+                    "recording -> sequence: also the frames the live loop dropped");
+
+  trainmouse::app::ReportOptions rep_opts;
+  auto* report = app.add_subcommand(
+      "report", "plots of a run (replay or run CSV) in one PNG (scripts/report.py, matplotlib)");
+  report->add_option("CSV", rep_opts.csv, "the run's CSV (trainmouse replay / run -o)")
+      ->required();
+  report->add_option("--truth", rep_opts.truth, "groundtruth.csv of the sequence");
+  report->add_option("--out", rep_opts.out, "PNG to write")->required();
+  report->add_option("--title", rep_opts.title, "title above the plots");
 
   trainmouse::app::DetectTagsOptions dto;
   auto* detect_tags = app.add_subcommand(
@@ -274,6 +332,9 @@ int main(int argc, char** argv) {
   if (*validate) return runValidate(g, validate_dir);
   if (*replay) return runReplay(g, ro);
   if (*detect_tags) return runDetectTags(g, dto);
+  if (*record) return runRecord(g, rec_opts);
+  if (*convert) return runConvert(g, conv_opts);
+  if (*report) return app::runReport(rep_opts);
   if (*run) {
     run_opts.rate = run_rate;
     return runRun(g, run_opts);
