@@ -77,8 +77,7 @@ int recordingToSequence(const ConvertOptions& o) {
     std::fprintf(stderr, "trainmouse convert: %s: %s\n", reader->name().c_str(),
                  reader->endNote().c_str());
   if (!reader->calibration()) {
-    std::fprintf(stderr, "trainmouse convert: %s: no calibration record\n",
-                 reader->name().c_str());
+    std::fprintf(stderr, "trainmouse convert: %s: no calibration record\n", reader->name().c_str());
     return kExitBadInput;
   }
   const SequenceInfo& info = *reader->calibration();
@@ -131,10 +130,11 @@ int recordingToSequence(const ConvertOptions& o) {
   std::error_code ec;
   if (fs::is_directory(o.in, ec) && fs::exists(o.in / recording::kCanLogFile, ec))
     fs::copy_file(o.in / recording::kCanLogFile, o.out / recording::kCanLogFile, ec);
-  std::printf("%s -> %s: %zu frames written, %zu damaged (skipped), %zu dropped by the live "
-              "loop (%s)\n",
-              reader->name().c_str(), o.out.c_str(), written, damaged, skipped,
-              o.keep_loop_dropped ? "kept" : "left out");
+  std::printf(
+      "%s -> %s: %zu frames written, %zu damaged (skipped), %zu dropped by the live "
+      "loop (%s)\n",
+      reader->name().c_str(), o.out.c_str(), written, damaged, skipped,
+      o.keep_loop_dropped ? "kept" : "left out");
   return damaged > 0 || !reader->problems().empty() ? kExitFailed : kExitOk;
 }
 
@@ -220,7 +220,8 @@ int sequenceToRecording(const Config& config, const ConvertOptions& o) {
     const std::size_t line = minimumLineBytes(h.storage, model.width);
     if (line == 0 || pixelFormatBits(h.storage) < model.bit_depth ||
         (model.bit_depth > 8 && h.storage == PixelFormat::mono8)) {
-      std::fprintf(stderr, "trainmouse convert: --storage %s cannot hold %d-bit frames of %d "
+      std::fprintf(stderr,
+                   "trainmouse convert: --storage %s cannot hold %d-bit frames of %d "
                    "pixels a line losslessly\n",
                    std::string(pixelFormatName(h.storage)).c_str(), model.bit_depth, model.width);
       return kExitBadInput;
@@ -249,8 +250,8 @@ int sequenceToRecording(const Config& config, const ConvertOptions& o) {
 
 int runConvert(const Config& config, const ConvertOptions& o) {
   std::error_code ec;
-  const bool recording = isRecordingDirectory(o.in) || (fs::is_regular_file(o.in, ec) &&
-                                                        o.in.extension() == ".tmrec");
+  const bool recording =
+      isRecordingDirectory(o.in) || (fs::is_regular_file(o.in, ec) && o.in.extension() == ".tmrec");
   if (recording) return recordingToSequence(o);
   if (fs::exists(o.in / "sequence.yaml", ec)) return sequenceToRecording(config, o);
   std::fprintf(stderr,
@@ -277,9 +278,8 @@ int runRecord(Config config, const RecordOptions& o) {
   recording::RecorderSetup setup;
   setup.calibration.track_gauge_m = config.track_gauge_m;
   setup.calibration.track = config.track.model;
-  setup.cameras.push_back({RecordCamera::track, config.track.model.width,
-                           config.track.model.height, config.track.model.bit_depth, *storage,
-                           o.slots});
+  setup.cameras.push_back({RecordCamera::track, config.track.model.width, config.track.model.height,
+                           config.track.model.bit_depth, *storage, o.slots});
   if (with_tags) {
     setup.calibration.tags = config.tags.model;
     setup.cameras.push_back({RecordCamera::tags, config.tags.model.width, config.tags.model.height,
@@ -331,10 +331,10 @@ int runRecord(Config config, const RecordOptions& o) {
     return acq;
   };
   std::vector<std::unique_ptr<pipeline::CameraAcquisition>> cams;
-  cams.push_back(make(std::move(*track_source), config.track, "cameras.track", RecordCamera::track));
+  cams.push_back(
+      make(std::move(*track_source), config.track, "cameras.track", RecordCamera::track));
   if (tag_source)
-    cams.push_back(
-        make(std::move(**tag_source), config.tags, "cameras.tags", RecordCamera::tags));
+    cams.push_back(make(std::move(**tag_source), config.tags, "cameras.tags", RecordCamera::tags));
   for (auto& c : cams) c->start();
   log->info("recording into {}", o.out.string());
 
@@ -372,14 +372,14 @@ int runRecord(Config config, const RecordOptions& o) {
     const auto cam = i == 0 ? RecordCamera::track : RecordCamera::tags;
     const auto c = writer->counters(cam);
     const auto a = cams[i]->counters();
-    std::printf("%s camera: %llu frames offered, %llu written, %llu dropped by the recorder; "
-                "camera dropped %llu, incomplete %llu\n",
-                std::string(recording::cameraName(cam)).c_str(),
-                static_cast<unsigned long long>(c.submitted),
-                static_cast<unsigned long long>(c.written),
-                static_cast<unsigned long long>(c.dropped),
-                static_cast<unsigned long long>(a.camera.dropped),
-                static_cast<unsigned long long>(a.camera.incomplete));
+    std::printf(
+        "%s camera: %llu frames offered, %llu written, %llu dropped by the recorder; "
+        "camera dropped %llu, incomplete %llu\n",
+        std::string(recording::cameraName(cam)).c_str(),
+        static_cast<unsigned long long>(c.submitted), static_cast<unsigned long long>(c.written),
+        static_cast<unsigned long long>(c.dropped),
+        static_cast<unsigned long long>(a.camera.dropped),
+        static_cast<unsigned long long>(a.camera.incomplete));
   }
   std::printf("%llu bytes in %.2f s (%.1f MB/s)\n",
               static_cast<unsigned long long>(writer->bytesWritten()), wall,

@@ -14,9 +14,9 @@ namespace trainmouse::app {
 struct RecordOptions {
   std::filesystem::path config_file;
   std::filesystem::path out;
-  std::string storage;        // "": tightest lossless packing; mono8 | mono16 | mono10p | mono12p
-  std::size_t slots = 32;     // frames in flight to the disk per camera
-  double duration_s = 0.0;    // 0: until SIGINT/SIGTERM or the end of a replay source
+  std::string storage;      // "": tightest lossless packing; mono8 | mono16 | mono10p | mono12p
+  std::size_t slots = 32;   // frames in flight to the disk per camera
+  double duration_s = 0.0;  // 0: until SIGINT/SIGTERM or the end of a replay source
   std::uint64_t max_frames = 0;  // track frames; 0: no limit
 };
 int runRecord(Config config, const RecordOptions& o);
@@ -25,7 +25,7 @@ struct ConvertOptions {
   std::filesystem::path config_file;  // recorded into a recording made from a sequence
   std::filesystem::path in;
   std::filesystem::path out;
-  std::string storage;          // sequence -> recording: as for record
+  std::string storage;             // sequence -> recording: as for record
   bool keep_loop_dropped = false;  // recording -> sequence: also the frames the live loop dropped
 };
 int runConvert(const Config& config, const ConvertOptions& o);

@@ -122,8 +122,8 @@ HeaderDecode decodeHeader(std::span<const std::uint8_t, kHeaderBytes> b) {
   }
   if (h.type == RecordType::frame) {
     if (b[48] >= std::size(kPixelFormats) || !isStorageFormat(static_cast<PixelFormat>(b[48]))) {
-      out.problem = fmt::format("storage pixel format {} is not mono8, mono16, mono10p or mono12p",
-                                b[48]);
+      out.problem =
+          fmt::format("storage pixel format {} is not mono8, mono16, mono10p or mono12p", b[48]);
       return out;
     }
     if (b[49] >= std::size(kPixelFormats)) {
@@ -172,8 +172,7 @@ HeaderDecode decodeHeader(std::span<const std::uint8_t, kHeaderBytes> b) {
 std::vector<std::uint8_t> encodeIndex(
     const std::vector<std::pair<std::uint64_t, RecordHeader>>& records, std::uint64_t stream_bytes,
     std::uint64_t complete_bytes) {
-  std::vector<std::uint8_t> b(kIndexPreambleBytes + records.size() * kIndexEntryBytes +
-                              kCrcBytes);
+  std::vector<std::uint8_t> b(kIndexPreambleBytes + records.size() * kIndexEntryBytes + kCrcBytes);
   std::memcpy(b.data(), kIndexMagic.data(), 4);
   putLe<std::uint32_t>(b.data() + 4, 1);
   putLe<std::uint64_t>(b.data() + 8, stream_bytes);

@@ -44,7 +44,7 @@ class FileBytes final : public ByteSource {
       error = std::strerror(errno);
       return nullptr;
     }
-    struct stat st{};
+    struct stat st {};
     if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
       error = "not a regular file";
       ::close(fd);
@@ -59,8 +59,8 @@ class FileBytes final : public ByteSource {
   bool read(std::uint64_t offset, std::span<std::uint8_t> out) override {
     std::size_t done = 0;
     while (done < out.size()) {
-      const ssize_t n = ::pread(fd_, out.data() + done, out.size() - done,
-                                static_cast<off_t>(offset + done));
+      const ssize_t n =
+          ::pread(fd_, out.data() + done, out.size() - done, static_cast<off_t>(offset + done));
       if (n < 0 && errno == EINTR) continue;
       if (n <= 0) return false;
       done += static_cast<std::size_t>(n);
@@ -216,7 +216,8 @@ Expected<void> RecordingReader::walk() {
         if (size - cand < kHeaderBytes) {
           // A header cut off by the end of the data, if it matches the magic as far as it goes.
           std::array<std::uint8_t, 4> m{};
-          const std::size_t have = static_cast<std::size_t>(std::min<std::uint64_t>(4, size - cand));
+          const std::size_t have =
+              static_cast<std::size_t>(std::min<std::uint64_t>(4, size - cand));
           if (!bytes_->read(cand, std::span(m.data(), have))) return size;
           if (std::equal(m.begin(), m.begin() + static_cast<std::ptrdiff_t>(have), kMagic.begin()))
             return cand;
@@ -238,13 +239,14 @@ Expected<void> RecordingReader::walk() {
     if (size - off < kHeaderBytes) {
       std::array<std::uint8_t, 4> m{};
       const std::size_t have = static_cast<std::size_t>(std::min<std::uint64_t>(4, size - off));
-      const bool magic = bytes_->read(off, std::span(m.data(), have)) &&
-                         std::equal(m.begin(), m.begin() + static_cast<std::ptrdiff_t>(have),
-                                    kMagic.begin());
+      const bool magic =
+          bytes_->read(off, std::span(m.data(), have)) &&
+          std::equal(m.begin(), m.begin() + static_cast<std::ptrdiff_t>(have), kMagic.begin());
       end_note_ =
-          magic ? fmt::format("cut at byte {} inside a record header that starts at byte {} ({} "
-                              "of {} bytes): that record is lost",
-                              size, off, size - off, kHeaderBytes)
+          magic ? fmt::format(
+                      "cut at byte {} inside a record header that starts at byte {} ({} "
+                      "of {} bytes): that record is lost",
+                      size, off, size - off, kHeaderBytes)
                 : fmt::format("the last {} bytes, from byte {} to the end at {}, are not a record",
                               size - off, off, size);
       return {};
@@ -362,12 +364,12 @@ Expected<void> RecordingReader::acceptRecord(std::uint64_t offset, const RecordH
 
 Expected<void> RecordingReader::finishOpen() {
   if (records_.empty())
-    return fail(fmt::format(
-        "{}: not a trainmouse recording: no record found in its {} bytes{}", name_, stream_bytes_,
-        end_note_.empty() ? std::string() : fmt::format(" ({})", end_note_)));
+    return fail(fmt::format("{}: not a trainmouse recording: no record found in its {} bytes{}",
+                            name_, stream_bytes_,
+                            end_note_.empty() ? std::string() : fmt::format(" ({})", end_note_)));
   if (!stream_record_seen_)
-    problems_.push_back({0, fmt::format("no good stream record (format {}) at the start",
-                                        kRecordingFormat)});
+    problems_.push_back(
+        {0, fmt::format("no good stream record (format {}) at the start", kRecordingFormat)});
   // Frames must be those of the calibrated cameras; without a calibration, of one size each.
   for (std::size_t c = 0; c < kCameras; ++c) {
     auto& list = frames_[c];
@@ -383,8 +385,7 @@ Expected<void> RecordingReader::finishOpen() {
       } else if (model && (h.width != model->width || h.height != model->height ||
                            h.bit_depth != model->bit_depth)) {
         problem = fmt::format("{}x{} at {} bits, the calibration says {}x{} at {} bits", h.width,
-                              h.height, h.bit_depth, model->width, model->height,
-                              model->bit_depth);
+                              h.height, h.bit_depth, model->width, model->height, model->bit_depth);
       } else if (!model && !kept.empty() &&
                  (h.width != kept.front().header.width || h.height != kept.front().header.height ||
                   h.bit_depth != kept.front().header.bit_depth)) {
@@ -487,7 +488,8 @@ Expected<void> RecordingReader::readFrame(const FrameRecord& frame, cv::Mat& int
   if (!bytes_->read(frame.offset, hb)) return fail(fmt::format("{}: read error", what));
   const HeaderDecode d = decodeHeader(hb);
   if (!d.header || !(*d.header == want))
-    return fail(fmt::format("{}: the header is not the one read at open (the file changed?)", what));
+    return fail(
+        fmt::format("{}: the header is not the one read at open (the file changed?)", what));
   const std::size_t n = want.payload_bytes;
   scratch_.resize(n + kCrcBytes);
   if (!bytes_->read(frame.offset + kHeaderBytes, scratch_))
@@ -497,10 +499,9 @@ Expected<void> RecordingReader::readFrame(const FrameRecord& frame, cv::Mat& int
     return fail(fmt::format("{}: payload CRC mismatch: the frame is damaged", what));
   const int type = want.bit_depth <= 8 ? CV_8UC1 : CV_16UC1;
   into.create(want.height, want.width, type);
-  const UnpackResult u = unpackImage(want.storage, payload,
-                                     minimumLineBytes(want.storage, want.width), into);
-  if (u != UnpackResult::ok)
-    return fail(fmt::format("{}: {}", what, unpackResultName(u)));
+  const UnpackResult u =
+      unpackImage(want.storage, payload, minimumLineBytes(want.storage, want.width), into);
+  if (u != UnpackResult::ok) return fail(fmt::format("{}: {}", what, unpackResultName(u)));
   if (type == CV_16UC1 && want.bit_depth < 16) {
     const std::uint16_t limit = static_cast<std::uint16_t>((1u << want.bit_depth) - 1);
     for (int y = 0; y < into.rows; ++y) {
@@ -515,9 +516,9 @@ Expected<void> RecordingReader::readFrame(const FrameRecord& frame, cv::Mat& int
 }
 
 std::string RecordingReader::describe() const {
-  std::string out = fmt::format("{}: {} bytes, {} track frames, {} tag frames, index {}\n", name_,
-                                stream_bytes_, frames_[0].size(), frames_[1].size(),
-                                indexUseName(index_use_));
+  std::string out =
+      fmt::format("{}: {} bytes, {} track frames, {} tag frames, index {}\n", name_, stream_bytes_,
+                  frames_[0].size(), frames_[1].size(), indexUseName(index_use_));
   for (const auto& p : problems_) out += fmt::format("{}: byte {}: {}\n", name_, p.offset, p.what);
   if (!end_note_.empty()) out += fmt::format("{}: {}\n", name_, end_note_);
   return out;

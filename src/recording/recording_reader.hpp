@@ -47,11 +47,11 @@ struct Attachment {
 };
 
 enum class IndexUse : std::uint8_t {
-  none,          // memory or stream file: no index looked for
-  used,          // frames.tmidx was current and used
-  missing,       // no index: rebuilt by walking the stream
-  stale,         // it covers a different stream length: rebuilt
-  bad,           // damaged or not an index: rebuilt
+  none,     // memory or stream file: no index looked for
+  used,     // frames.tmidx was current and used
+  missing,  // no index: rebuilt by walking the stream
+  stale,    // it covers a different stream length: rebuilt
+  bad,      // damaged or not an index: rebuilt
 };
 std::string_view indexUseName(IndexUse u);
 

@@ -130,9 +130,9 @@ void StreamWriter::writeback() {
   if (start > 0) {
     const auto prev = static_cast<off_t>(options_.writeback_bytes);
     const off_t from = start > prev ? start - prev : 0;
-    (void)::sync_file_range(fd_, from, start - from,
-                            SYNC_FILE_RANGE_WAIT_BEFORE | SYNC_FILE_RANGE_WRITE |
-                                SYNC_FILE_RANGE_WAIT_AFTER);
+    (void)::sync_file_range(
+        fd_, from, start - from,
+        SYNC_FILE_RANGE_WAIT_BEFORE | SYNC_FILE_RANGE_WRITE | SYNC_FILE_RANGE_WAIT_AFTER);
     (void)::posix_fadvise(fd_, from, start - from, POSIX_FADV_DONTNEED);
   }
   written_back_ = offset_;
@@ -310,17 +310,17 @@ bool RecordingWriter::writeOne(Lane& lane) {
     h.height = static_cast<std::uint16_t>(lane.setup.height);
     h.payload_bytes = static_cast<std::uint32_t>(lane.packed.size());
     std::span<const std::uint8_t> payload;
-    const bool direct = (lane.storage == PixelFormat::mono8 ||
-                         (lane.storage == PixelFormat::mono16 &&
-                          std::endian::native == std::endian::little)) &&
-                        s.image.isContinuous();
+    const bool direct =
+        (lane.storage == PixelFormat::mono8 ||
+         (lane.storage == PixelFormat::mono16 && std::endian::native == std::endian::little)) &&
+        s.image.isContinuous();
     if (direct) {
       payload = std::span(s.image.data, lane.packed.size());
     } else {
       const UnpackResult p = packImage(lane.storage, s.image, lane.line_bytes, lane.packed);
       if (p != UnpackResult::ok && pack_note_.empty())
-        pack_note_ = fmt::format("{}: {} frame {}: cannot pack as {} ({}): dropped",
-                                 dir_.string(), cameraName(lane.setup.camera), s.meta.sequence,
+        pack_note_ = fmt::format("{}: {} frame {}: cannot pack as {} ({}): dropped", dir_.string(),
+                                 cameraName(lane.setup.camera), s.meta.sequence,
                                  pixelFormatName(lane.storage), unpackResultName(p));
       if (p == UnpackResult::ok) payload = lane.packed;
     }

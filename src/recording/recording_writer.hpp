@@ -139,7 +139,7 @@ class RecordingWriter {
   std::vector<std::unique_ptr<Lane>> lanes_;
   Lane* by_camera_[kCameras] = {nullptr, nullptr};  // observers into lanes_
   std::atomic<bool> failed_{false};
-  std::string error_;  // written by the writer thread before failed_ is set
+  std::string error_;      // written by the writer thread before failed_ is set
   std::string pack_note_;  // the first frame that could not be packed (values above bit depth)
   std::atomic<std::uint64_t> bytes_{0};
   bool finished_ = false;

@@ -6,7 +6,8 @@ foreach(src IN LISTS unit_tests)
   target_link_libraries(${name} PRIVATE trainmouse_core trainmouse_mouse trainmouse_sim GTest::gtest_main)
   foreach(lib IN ITEMS trainmouse_fusion trainmouse_output trainmouse_socketcan trainmouse_replay
                    trainmouse_pipeline trainmouse_replay_source trainmouse_gpiod
-                   trainmouse_v4l2 trainmouse_aravis trainmouse_tags)
+                   trainmouse_v4l2 trainmouse_aravis trainmouse_tags trainmouse_recording
+                   trainmouse_daemon)
     if(TARGET ${lib})
       target_link_libraries(${name} PRIVATE ${lib})
     endif()

@@ -46,8 +46,8 @@ Expected<std::unique_ptr<RecordingSource>> RecordingSource::open(const std::file
     return fail(fmt::format(
         "{} (replay {}): the recording's frames are {}x{} at {} bits, the config says {}x{} at "
         "{} bits",
-        role, dir.string(), h.width, h.height, h.bit_depth, config.model.width,
-        config.model.height, config.model.bit_depth));
+        role, dir.string(), h.width, h.height, h.bit_depth, config.model.width, config.model.height,
+        config.model.bit_depth));
   if (!(rate >= 0.0) || !std::isfinite(rate))
     return fail(fmt::format("{} (replay): rate must be >= 0, got {}", role, rate));
   return std::unique_ptr<RecordingSource>(
@@ -101,9 +101,9 @@ GrabResult RecordingSource::grab(CameraFrame& into, std::int64_t timeout_ns) {
     ahead_ok_ = true;
   }
   if (rate_ > 0.0) {
-    const auto due = start_host_ns_ + static_cast<std::int64_t>(std::llround(
-                                          static_cast<double>(f.header.capture_ns - first_t_ns_) /
-                                          rate_));
+    const auto due =
+        start_host_ns_ + static_cast<std::int64_t>(std::llround(
+                             static_cast<double>(f.header.capture_ns - first_t_ns_) / rate_));
     const std::int64_t now = monotonicNs();
     if (due - now > timeout_ns) {
       sleepUntil(now + timeout_ns);

@@ -47,7 +47,7 @@ class RecordingSource final : public CameraSource {
   bool started_ = false;
   std::int64_t start_host_ns_ = 0;
   std::int64_t first_t_ns_ = 0;
-  cv::Mat ahead_;       // the next frame, read before its release time (allocated once)
+  cv::Mat ahead_;  // the next frame, read before its release time (allocated once)
   bool ahead_ok_ = false;
   std::int64_t last_sequence_ = -1;
   std::uint64_t loop_dropped_ = 0;
