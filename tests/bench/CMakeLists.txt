@@ -19,3 +19,9 @@ target_link_libraries(bench_ring PRIVATE trainmouse_core benchmark::benchmark)
 add_executable(bench_tags bench_tags.cpp)
 target_link_libraries(bench_tags PRIVATE trainmouse_tags trainmouse_sim)
 target_compile_definitions(bench_tags PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# The recorder against the disk (real time at 315 MB/s, back to back against dd) and the replay's
+# timing at rate 1 against the wall clock.
+add_executable(bench_recording bench_recording.cpp)
+target_link_libraries(bench_recording PRIVATE trainmouse_recording trainmouse_replay_source
+                      Threads::Threads)
