@@ -242,6 +242,13 @@ int main(int argc, char** argv) {
                      "position fixes CSV t_ns,s_m,sigma_m[,tag_id] for the fusion (e.g. surveyed "
                      "references), applied at their capture time");
 
+  replay->add_option("--debug-video", ro.debug_video,
+                     "also write the views of every frame (camera, rectified area with template "
+                     "and match, numbers) as an MJPEG AVI");
+  replay->add_option("--timings", ro.timings,
+                     "also write each frame's stage times, CSV frame,pose_ms,rectify_ms,match_ms,"
+                     "total_ms (for trainmouse report)");
+
   trainmouse::app::RunOptions run_opts;
   std::optional<double> run_rate;
   auto* run = app.add_subcommand(
@@ -304,6 +311,8 @@ int main(int argc, char** argv) {
       ->required();
   report->add_option("--truth", rep_opts.truth, "groundtruth.csv of the sequence");
   report->add_option("--out", rep_opts.out, "PNG to write")->required();
+  report->add_option("--fixes", rep_opts.fixes, "position fixes CSV t_ns,s_m,sigma_m[,tag_id]");
+  report->add_option("--timings", rep_opts.timings, "stage times CSV (trainmouse replay --timings)");
   report->add_option("--title", rep_opts.title, "title above the plots");
 
   trainmouse::app::DetectTagsOptions dto;

@@ -402,6 +402,11 @@ int runReport(const ReportOptions& o) {
     args.push_back("--truth");
     args.push_back(o.truth.string());
   }
+  for (const auto& [flag, path] : {std::pair{"--fixes", o.fixes}, {"--timings", o.timings}})
+    if (!path.empty()) {
+      args.push_back(flag);
+      args.push_back(path.string());
+    }
   if (!o.title.empty()) {
     args.push_back("--title");
     args.push_back(o.title);

@@ -32,8 +32,10 @@ int runConvert(const Config& config, const ConvertOptions& o);
 
 struct ReportOptions {
   std::filesystem::path csv;
-  std::filesystem::path truth;  // groundtruth.csv; empty: none
-  std::filesystem::path out;    // PNG
+  std::filesystem::path truth;    // groundtruth.csv; empty: none
+  std::filesystem::path fixes;    // position fixes CSV; empty: none
+  std::filesystem::path timings;  // stage times CSV (replay --timings); empty: none
+  std::filesystem::path out;      // PNG
   std::string title;
 };
 int runReport(const ReportOptions& o);

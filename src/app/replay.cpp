@@ -22,6 +22,7 @@
 #include <utility>
 
 #include "app/tag_fixes.hpp"
+#include "app/debug_video.hpp"
 #include "core/logging.hpp"
 #include "core/text.hpp"
 #include "output/candump_log.hpp"
@@ -631,6 +632,27 @@ int runReplay(const Config& config, const ReplayOptions& o) {
     std::fprintf(stderr, "trainmouse replay: %s\n", r.error().message.c_str());
     return kExitBadInput;
   }
+  // Bench-rig views (debug_video.hpp) and stage times: neither enters the CSV or the CAN log.
+  std::unique_ptr<DebugVideo> video;
+  if (!o.debug_video.empty()) {
+    auto v = DebugVideo::open(o.debug_video, config.track.rate_hz, config.track.model.bit_depth);
+    if (!v) {
+      std::fprintf(stderr, "trainmouse replay: --debug-video: %s\n", v.error().message.c_str());
+      return kExitBadInput;
+    }
+    video = std::move(*v);
+  }
+  CsvFile timings;
+  if (!o.timings.empty()) {
+    if (auto r = timings.open(o.timings); !r) {
+      std::fprintf(stderr, "trainmouse replay: %s\n", r.error().message.c_str());
+      return kExitBadInput;
+    }
+    if (auto r = timings.writeLine("frame,pose_ms,rectify_ms,match_ms,total_ms"); !r) {
+      std::fprintf(stderr, "trainmouse replay: %s\n", r.error().message.c_str());
+      return kExitBadInput;
+    }
+  }
 
   const auto& entries = reader->frames(SequenceCamera::Track);
   const std::size_t n = entries.size();
@@ -661,8 +683,15 @@ int runReplay(const Config& config, const ReplayOptions& o) {
     }
     // A fix reaches the fusion with the first track frame captured after it, as a tag thread
     // that keeps up would deliver it; the fusion applies it at its capture time after the lag.
-    while (next_fix < fixes.size() && fixes[next_fix].t_ns <= entries[i].t_ns)
+    std::string fix_note;
+    while (next_fix < fixes.size() && fixes[next_fix].t_ns <= entries[i].t_ns) {
+      if (video)
+        fix_note = fmt::format("tag {} at s {:.3f} m +- {:.3f} m (t {:.3f} s)",
+                               fixes[next_fix].tag_id, fixes[next_fix].s_m,
+                               std::sqrt(fixes[next_fix].var_s),
+                               static_cast<double>(fixes[next_fix].t_ns) * 1e-9);
       step->addFix(fixes[next_fix++]);
+    }
     const auto& out = step->process(entries[i].frame, entries[i].t_ns, *image);
     const mouse::OdometryEstimate& e = out.odometry;
     if (auto w = csv.writeLine(replayCsvRow(out)); !w) {
@@ -678,6 +707,21 @@ int runReplay(const Config& config, const ReplayOptions& o) {
         }
       }
       if (failure) break;
+    }
+    if (video)
+      if (auto w = video->add(*image, *step, out, fix_note); !w) {
+        failure = w.error();
+        break;
+      }
+    if (!o.timings.empty()) {
+      auto ms = [](std::int64_t ns) { return static_cast<double>(ns) * 1e-6; };
+      if (auto w = timings.writeLine(fmt::format("{},{:.4f},{:.4f},{:.4f},{:.4f}", e.frame,
+                                                 ms(e.time_pose_ns), ms(e.time_rectify_ns),
+                                                 ms(e.time_match_ns), ms(e.time_total_ns)));
+          !w) {
+        failure = w.error();
+        break;
+      }
     }
     frames.push_back(replayFrame(out));
     if (progress) {

@@ -26,6 +26,8 @@ struct ReplayOptions {
   bool quiet = false;             // no progress line
   std::filesystem::path can_log;  // candump -L file of the CAN frames; empty: none
   std::filesystem::path fixes;    // position fixes CSV (t_ns,s_m,sigma_m[,tag_id]); empty: none
+  std::filesystem::path debug_video;  // MJPEG AVI of each frame's views (debug_video.hpp)
+  std::filesystem::path timings;      // CSV frame,pose_ms,rectify_ms,match_ms,total_ms
 };
 
 // Position fixes from a file (e.g. surveyed references logged on a test run), validated: a

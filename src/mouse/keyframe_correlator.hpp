@@ -74,6 +74,8 @@ class KeyframeCorrelator {
             double margin_px) const;
 
   Refinement refinement() const { return refinement_; }
+  // Where the keyframe's template was cut, in the top view (for debug views).
+  const cv::Rect& templateRect() const { return template_rect_; }
   // The template's centre on the ground, in the keyframe's vehicle frame, m.
   Eigen::Vector2d templateCentreGround() const;
 

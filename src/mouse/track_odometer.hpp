@@ -70,6 +70,7 @@ class TrackOdometer {
   // keepFullTopView(true) (for tools and baselines that need the whole view; costs time).
   const cv::Mat& topView() const { return top_; }
   void keepFullTopView(bool full) { full_top_view_ = full; }
+  const KeyframeCorrelator& correlator() const { return correlator_; }  // for debug views
 
  private:
   TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator, TrackPoseEstimator pose,
