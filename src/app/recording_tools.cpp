@@ -135,7 +135,9 @@ int recordingToSequence(const ConvertOptions& o) {
       "loop (%s)\n",
       reader->name().c_str(), o.out.c_str(), written, damaged, skipped,
       o.keep_loop_dropped ? "kept" : "left out");
-  return damaged > 0 || !reader->problems().empty() ? kExitFailed : kExitOk;
+  // Damage or a cut (frames lost) is a finding, though every good frame was converted.
+  return damaged > 0 || !reader->problems().empty() || !reader->endNote().empty() ? kExitFailed
+                                                                                  : kExitOk;
 }
 
 // sequence directory -> recording.

@@ -58,3 +58,10 @@ add_test(NAME cli_tags
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/cli_tags.py $<TARGET_FILE:trainmouse>
           ${PROJECT_SOURCE_DIR})
 set_tests_properties(cli_tags PROPERTIES LABELS integration TIMEOUT 300)
+
+# The bench rig: run --record, replay of recordings (same CAN bytes), convert both ways, a cut
+# recording, report (PNG size).
+add_test(NAME cli_recording
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/cli_recording.py $<TARGET_FILE:trainmouse>
+          ${PROJECT_SOURCE_DIR})
+set_tests_properties(cli_recording PROPERTIES LABELS integration TIMEOUT 300)
