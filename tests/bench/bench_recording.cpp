@@ -224,16 +224,24 @@ int main(int argc, char** argv) {
                 static_cast<double>(w.bytes) / w.seconds * 1e-6, need);
     fs::remove_all(dir / "rt");
   }
+  // dd before and after the recorder: a virtual disk's host cache favours whoever goes first.
+  const std::uint64_t probe = static_cast<std::uint64_t>(seconds * 4e8);
+  const double dd_before = static_cast<double>(probe) / ddSeconds(dir / "dd.bin", probe) * 1e-6;
   const WriteResult fast = record(dir / "fast", 16, PixelFormat::mono16, 0.0, seconds, 64);
   fs::remove_all(dir / "fast");
   const double rec_mbps = static_cast<double>(fast.bytes) / fast.seconds * 1e-6;
   const double dd_s = ddSeconds(dir / "dd.bin", fast.bytes);
-  const double dd_mbps = static_cast<double>(fast.bytes) / dd_s * 1e-6;
+  const double dd_after = static_cast<double>(fast.bytes) / dd_s * 1e-6;
+  const double dd_mbps = 0.5 * (dd_before + dd_after);
   std::printf("\nsustained, back to back, mono16: %llu bytes\n",
               static_cast<unsigned long long>(fast.bytes));
-  std::printf("  %-28s %10.1f MB/s (%.2f s incl. fdatasync)\n", "recorder", rec_mbps, fast.seconds);
-  std::printf("  %-28s %10.1f MB/s (%.2f s)\n", "dd bs=4M conv=fdatasync", dd_mbps, dd_s);
-  std::printf("  %-28s %10.2f\n", "ratio recorder / dd", rec_mbps / dd_mbps);
+  std::printf("  %-34s %10.1f MB/s (%.2f s incl. fdatasync; %llu dropped while full)\n", "recorder",
+              rec_mbps, fast.seconds, static_cast<unsigned long long>(fast.dropped));
+  std::printf("  %-34s %10.1f MB/s (%llu bytes)\n", "dd bs=4M conv=fdatasync, before", dd_before,
+              static_cast<unsigned long long>(probe));
+  std::printf("  %-34s %10.1f MB/s (same size, %.2f s)\n", "dd bs=4M conv=fdatasync, after",
+              dd_after, dd_s);
+  std::printf("  %-34s %10.2f\n", "ratio recorder / mean of dd", rec_mbps / dd_mbps);
   if (drift_seconds > 0) drift(dir / "drift", drift_seconds);
   fs::remove_all(dir);
   return 0;
