@@ -137,8 +137,8 @@ Expected<std::shared_ptr<recording::RecordingWriter>> makeRecorder(const Config&
   if (!o.record_storage.empty()) {
     storage = parsePixelFormat(o.record_storage);
     if (!storage || !recording::isStorageFormat(*storage))
-      return fail(fmt::format("storage '{}' is not mono8, mono16, mono10p or mono12p",
-                              o.record_storage));
+      return fail(
+          fmt::format("storage '{}' is not mono8, mono16, mono10p or mono12p", o.record_storage));
   }
   setup.cameras.push_back({recording::RecordCamera::track, config.track.model.width,
                            config.track.model.height, config.track.model.bit_depth, storage,
@@ -168,8 +168,8 @@ Expected<std::vector<TagMapEntry>> recordedTagMap(const recording::RecordingRead
     char tmpl[] = "/tmp/trainmouse-tagmap-XXXXXX";
     const int fd = mkstemp(tmpl);
     if (fd < 0) return fail(fmt::format("{}: tagmap.csv: no temporary file", r.name()));
-    const bool ok = ::write(fd, a.bytes.data(), a.bytes.size()) ==
-                    static_cast<ssize_t>(a.bytes.size());
+    const bool ok =
+        ::write(fd, a.bytes.data(), a.bytes.size()) == static_cast<ssize_t>(a.bytes.size());
     ::close(fd);
     auto map = ok ? readTagMap(tmpl) : fail("write failed");
     std::filesystem::remove(tmpl);

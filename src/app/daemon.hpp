@@ -27,7 +27,7 @@ struct RunOptions {
   // A recording of every camera frame, the config, the calibration and (as can.log, unless
   // can_log is given) the CAN frames sent: the bench replays it (src/recording).
   std::filesystem::path record;
-  std::string record_storage;  // "": the tightest lossless packing; else mono8/mono16/...
+  std::string record_storage;     // "": the tightest lossless packing; else mono8/mono16/...
   std::size_t record_slots = 32;  // frames in flight to the disk per camera
 };
 

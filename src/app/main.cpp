@@ -307,12 +307,12 @@ int main(int argc, char** argv) {
   trainmouse::app::ReportOptions rep_opts;
   auto* report = app.add_subcommand(
       "report", "plots of a run (replay or run CSV) in one PNG (scripts/report.py, matplotlib)");
-  report->add_option("CSV", rep_opts.csv, "the run's CSV (trainmouse replay / run -o)")
-      ->required();
+  report->add_option("CSV", rep_opts.csv, "the run's CSV (trainmouse replay / run -o)")->required();
   report->add_option("--truth", rep_opts.truth, "groundtruth.csv of the sequence");
   report->add_option("--out", rep_opts.out, "PNG to write")->required();
   report->add_option("--fixes", rep_opts.fixes, "position fixes CSV t_ns,s_m,sigma_m[,tag_id]");
-  report->add_option("--timings", rep_opts.timings, "stage times CSV (trainmouse replay --timings)");
+  report->add_option("--timings", rep_opts.timings,
+                     "stage times CSV (trainmouse replay --timings)");
   report->add_option("--title", rep_opts.title, "title above the plots");
 
   trainmouse::app::DetectTagsOptions dto;

@@ -21,8 +21,8 @@
 #include <thread>
 #include <utility>
 
-#include "app/tag_fixes.hpp"
 #include "app/debug_video.hpp"
+#include "app/tag_fixes.hpp"
 #include "core/logging.hpp"
 #include "core/text.hpp"
 #include "output/candump_log.hpp"
@@ -686,10 +686,10 @@ int runReplay(const Config& config, const ReplayOptions& o) {
     std::string fix_note;
     while (next_fix < fixes.size() && fixes[next_fix].t_ns <= entries[i].t_ns) {
       if (video)
-        fix_note = fmt::format("tag {} at s {:.3f} m +- {:.3f} m (t {:.3f} s)",
-                               fixes[next_fix].tag_id, fixes[next_fix].s_m,
-                               std::sqrt(fixes[next_fix].var_s),
-                               static_cast<double>(fixes[next_fix].t_ns) * 1e-9);
+        fix_note =
+            fmt::format("tag {} at s {:.3f} m +- {:.3f} m (t {:.3f} s)", fixes[next_fix].tag_id,
+                        fixes[next_fix].s_m, std::sqrt(fixes[next_fix].var_s),
+                        static_cast<double>(fixes[next_fix].t_ns) * 1e-9);
       step->addFix(fixes[next_fix++]);
     }
     const auto& out = step->process(entries[i].frame, entries[i].t_ns, *image);

@@ -21,11 +21,11 @@ namespace trainmouse::app {
 
 struct ReplayOptions {
   std::filesystem::path sequence;
-  std::filesystem::path output;   // CSV file
-  int threads = 1;                // 1..64: OpenCV threads; > 1 also decodes PNGs ahead
-  bool quiet = false;             // no progress line
-  std::filesystem::path can_log;  // candump -L file of the CAN frames; empty: none
-  std::filesystem::path fixes;    // position fixes CSV (t_ns,s_m,sigma_m[,tag_id]); empty: none
+  std::filesystem::path output;       // CSV file
+  int threads = 1;                    // 1..64: OpenCV threads; > 1 also decodes PNGs ahead
+  bool quiet = false;                 // no progress line
+  std::filesystem::path can_log;      // candump -L file of the CAN frames; empty: none
+  std::filesystem::path fixes;        // position fixes CSV (t_ns,s_m,sigma_m[,tag_id]); empty: none
   std::filesystem::path debug_video;  // MJPEG AVI of each frame's views (debug_video.hpp)
   std::filesystem::path timings;      // CSV frame,pose_ms,rectify_ms,match_ms,total_ms
 };
