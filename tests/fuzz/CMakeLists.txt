@@ -8,6 +8,7 @@ set(fuzz_targets
   fuzz_tagmap:trainmouse_core
   fuzz_can:trainmouse_output
   fuzz_candump:trainmouse_output
+  fuzz_recording:trainmouse_recording
 )
 foreach(entry IN LISTS fuzz_targets)
   string(REPLACE ":" ";" parts ${entry})
