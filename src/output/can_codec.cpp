@@ -222,6 +222,8 @@ std::array<E2eExpectation, kCanMessageCount> canE2eTable(std::int64_t timeout_ns
 }
 
 CanFrames CanEncoder::encode(const NavigationReport& r) {
+  // Takes every result before combining them, so that no put() is skipped as '&&' would.
+  const auto allFit = [](auto... fit) { return (... && fit); };
   CanFrames frames{};
   for (std::size_t i = 0; i < kCanMessageCount; ++i) {
     frames[i].id = kCanMessages[i].id;
@@ -238,9 +240,9 @@ CanFrames CanEncoder::encode(const NavigationReport& r) {
   };
   auto putBit = [](CanFrame& f, const SignalSpec& s, bool b) { putRaw(f, s, b ? 1u : 0u); };
 
-  {  // '&' not '&&': every value is written, in range or not.
+  {  // allFit, not '&&': every value is written, in range or not.
     CanFrame& f = frame(M::position);
-    bool fits = put(f, kPositionS, r.s_m) & put(f, kSpeed, r.v_mps * kKphPerMps);
+    bool fits = allFit(put(f, kPositionS, r.s_m), put(f, kSpeed, r.v_mps * kKphPerMps));
     auto direction = static_cast<std::uint8_t>(r.direction);
     if (direction > static_cast<std::uint8_t>(TravelDirection::reverse)) {
       direction = static_cast<std::uint8_t>(TravelDirection::unknown);
@@ -253,21 +255,22 @@ CanFrames CanEncoder::encode(const NavigationReport& r) {
   }
   {
     CanFrame& f = frame(M::bounds);
-    const bool fits = put(f, kUnder, r.s_m - r.s_lower_m) & put(f, kOver, r.s_upper_m - r.s_m);
+    const bool fits =
+        allFit(put(f, kUnder, r.s_m - r.s_lower_m), put(f, kOver, r.s_upper_m - r.s_m));
     putBit(f, kBoundsAbsolute, r.chainage_absolute);
     putBit(f, kBoundsValid, r.valid && fits);
   }
   {
     CanFrame& f = frame(M::dynamics);
-    const bool fits = put(f, kSpeedLower, r.v_lower_mps * kKphPerMps) &
-                      put(f, kSpeedUpper, r.v_upper_mps * kKphPerMps) &
-                      put(f, kAcceleration, r.a_mps2);
+    const bool fits =
+        allFit(put(f, kSpeedLower, r.v_lower_mps * kKphPerMps),
+               put(f, kSpeedUpper, r.v_upper_mps * kKphPerMps), put(f, kAcceleration, r.a_mps2));
     putBit(f, kDynamicsValid, r.valid && fits);
   }
   {
     CanFrame& f = frame(M::covariance);
-    const bool fits = put(f, kSigmaPosition, r.sigma_s_m) & put(f, kSigmaSpeed, r.sigma_v_mps) &
-                      put(f, kCorr, r.rho_sv);
+    const bool fits = allFit(put(f, kSigmaPosition, r.sigma_s_m),
+                             put(f, kSigmaSpeed, r.sigma_v_mps), put(f, kCorr, r.rho_sv));
     putBit(f, kCovarianceValid, r.valid && fits);
   }
   {
@@ -276,8 +279,8 @@ CanFrames CanEncoder::encode(const NavigationReport& r) {
     const double heading = std::isfinite(r.heading_rad)
                                ? std::remainder(r.heading_rad, 2 * std::numbers::pi)
                                : r.heading_rad;
-    const bool fits = put(f, kHeadingS, heading) & put(f, kYawRate, r.yaw_rate_rps) &
-                      put(f, kSigmaHeading, r.sigma_heading_rad);
+    const bool fits = allFit(put(f, kHeadingS, heading), put(f, kYawRate, r.yaw_rate_rps),
+                             put(f, kSigmaHeading, r.sigma_heading_rad));
     putBit(f, kHeadingValid, r.valid && fits);
   }
   {

@@ -20,11 +20,12 @@ constexpr std::size_t kMaxInterfaceName = 15;     // IFNAMSIZ - 1
 bool validFdLength(std::uint8_t n) {
   return n <= 8 || n == 12 || n == 16 || n == 20 || n == 24 || n == 32 || n == 48 || n == 64;
 }
+// Printable ASCII only: a control character (a NUL above all, which the formatted line would cut
+// at) would make the written name differ from the given one (found by tests/fuzz/fuzz_candump).
 bool validInterface(std::string_view name) {
   return !name.empty() && name.size() <= kMaxInterfaceName &&
-         std::none_of(name.begin(), name.end(), [](char c) {
-           return c == ' ' || c == '\t' || c == '\r' || c == '\n' || c == '(' || c == ')';
-         });
+         std::all_of(name.begin(), name.end(),
+                     [](char c) { return c > ' ' && c <= '~' && c != '(' && c != ')'; });
 }
 int hexDigit(char c) {
   if (c >= '0' && c <= '9') return c - '0';
