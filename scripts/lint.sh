@@ -24,8 +24,10 @@ cppcheck --std=c++20 --language=c++ -I src -I drivers \
 echo "cppcheck: no findings"
 
 echo "== clang-tidy-19 (.clang-tidy) over src/ drivers/"
-# gcc-only warning options in the compile database are unknown to clang: not findings.
+# gcc-only warning options in the compile database are unknown to clang: not findings. clang's
+# -Wconversion also means -Wsign-conversion, which gcc's (the compiler gate) does not.
 run-clang-tidy-19 -quiet -p "$build" -j "$jobs" -extra-arg=-Wno-unknown-warning-option \
+  -extra-arg=-Wno-sign-conversion \
   "$PWD/(src|drivers)/.*\.cpp$" > "$build/clang-tidy.log" 2>&1 || {
   grep -E "(warning|error):" "$build/clang-tidy.log" | sort -u | head -100
   echo "clang-tidy: findings above (full log: $build/clang-tidy.log)" >&2

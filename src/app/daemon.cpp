@@ -184,7 +184,7 @@ Expected<std::vector<TagMapEntry>> recordedTagMap(const recording::RecordingRead
 void notify(const std::string& message) {
   // Returns 0 without NOTIFY_SOCKET: not run by systemd.
   if (const int r = sd_notify(0, message.c_str()); r < 0)
-    logger("app")->warn("sd_notify({}): {}", message, std::strerror(-r));
+    logger("app")->warn("sd_notify({}): {}", message, systemErrorText(-r));
 }
 
 }  // namespace
@@ -305,7 +305,7 @@ int runDaemon(Config config, const RunOptions& o) {
     csv = std::fopen(o.output.c_str(), "wb");
     if (!csv) {
       std::fprintf(stderr, "trainmouse run: %s: cannot be created: %s\n", o.output.c_str(),
-                   std::strerror(errno));
+                   systemErrorText(errno).c_str());
       return kExitBadInput;
     }
     const std::string header = replayCsvHeader() + "\n";

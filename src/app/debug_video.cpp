@@ -22,7 +22,7 @@ void toEight(const cv::Mat& in, int bits, cv::Mat& out) {
 }
 
 // Fits `img` into `dst` keeping its aspect; returns the scale and offset used.
-std::pair<double, cv::Point2d> fitInto(const cv::Mat& img, cv::Mat dst) {
+std::pair<double, cv::Point2d> fitInto(const cv::Mat& img, const cv::Mat& dst) {
   const double s =
       std::min(static_cast<double>(dst.cols) / img.cols, static_cast<double>(dst.rows) / img.rows);
   const cv::Size size(static_cast<int>(img.cols * s), static_cast<int>(img.rows * s));

@@ -177,7 +177,7 @@ int runReplay(const GlobalOptions& g, const app::ReplayOptions& o) {
 
 }  // namespace
 
-int main(int argc, char** argv) {
+static int runCommandLine(int argc, char** argv) {
   CLI::App app{
       "trainmouse: train position and speed from cameras, without trackside infrastructure"};
   app.require_subcommand(1);
@@ -357,6 +357,18 @@ int main(int argc, char** argv) {
   if (*run) {
     run_opts.rate = run_rate;
     return runRun(g, run_opts);
+  }
+  return kExitBadInput;
+}
+
+// Start-up may throw (the one place exceptions are allowed); none leaves main unreported.
+int main(int argc, char** argv) {
+  try {
+    return runCommandLine(argc, argv);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "trainmouse: %s\n", e.what());
+  } catch (...) {
+    std::fprintf(stderr, "trainmouse: unknown exception\n");
   }
   return kExitBadInput;
 }

@@ -40,7 +40,7 @@ constexpr int kExitBadInput = 2;
 
 Expected<std::string> readText(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
-  if (!in) return fail(fmt::format("{}: cannot open: {}", p.string(), std::strerror(errno)));
+  if (!in) return fail(fmt::format("{}: cannot open: {}", p.string(), systemErrorText(errno)));
   std::stringstream s;
   s << in.rdbuf();
   if (in.bad()) return fail(fmt::format("{}: read error", p.string()));
@@ -390,6 +390,7 @@ int runRecord(Config config, const RecordOptions& o) {
 }
 
 int runReport(const ReportOptions& o) {
+  // NOLINTNEXTLINE(concurrency-mt-unsafe): a command of its own, no other thread runs
   const char* env = std::getenv("TRAINMOUSE_SCRIPTS");
   const fs::path script = fs::path(env ? env : TRAINMOUSE_SCRIPTS_DIR) / "report.py";
   std::error_code ec;
@@ -419,12 +420,12 @@ int runReport(const ReportOptions& o) {
   std::fflush(stdout);
   const pid_t pid = fork();
   if (pid < 0) {
-    std::fprintf(stderr, "trainmouse report: fork: %s\n", std::strerror(errno));
+    std::fprintf(stderr, "trainmouse report: fork: %s\n", systemErrorText(errno).c_str());
     return kExitFailed;
   }
   if (pid == 0) {
     execv(argv[0], argv.data());
-    std::fprintf(stderr, "trainmouse report: %s: %s\n", argv[0], std::strerror(errno));
+    std::fprintf(stderr, "trainmouse report: %s: %s\n", argv[0], systemErrorText(errno).c_str());
     _exit(127);
   }
   int status = 0;

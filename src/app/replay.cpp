@@ -112,7 +112,8 @@ class CsvFile {
   Expected<void> open(const std::filesystem::path& path) {
     path_ = path.string();
     file_ = std::fopen(path_.c_str(), "wb");
-    if (!file_) return fail(fmt::format("{}: cannot be created: {}", path_, std::strerror(errno)));
+    if (!file_)
+      return fail(fmt::format("{}: cannot be created: {}", path_, systemErrorText(errno)));
     buffer_.resize(1 << 20);
     std::setvbuf(file_, buffer_.data(), _IOFBF, buffer_.size());
     return {};
@@ -131,13 +132,14 @@ class CsvFile {
     const int err = errno;
     const bool closed = std::fclose(f) == 0;
     if (!flushed || !closed)
-      return fail(fmt::format("{}: write failed: {}", path_, std::strerror(flushed ? errno : err)));
+      return fail(
+          fmt::format("{}: write failed: {}", path_, systemErrorText(flushed ? errno : err)));
     return {};
   }
 
  private:
   Expected<void> writeError() const {
-    return fail(fmt::format("{}: write failed: {}", path_, std::strerror(errno)));
+    return fail(fmt::format("{}: write failed: {}", path_, systemErrorText(errno)));
   }
 
   std::string path_;
@@ -285,7 +287,7 @@ ReplayFrame replayFrame(const pipeline::NavigationStep::Output& out) {
 Expected<std::vector<fusion::PositionFix>> readFixes(const std::filesystem::path& path) {
   const std::string name = path.string();
   std::ifstream in(path);
-  if (!in) return fail(fmt::format("{}: cannot be opened: {}", name, std::strerror(errno)));
+  if (!in) return fail(fmt::format("{}: cannot be opened: {}", name, systemErrorText(errno)));
   std::string line;
   std::vector<fusion::PositionFix> fixes;
   int number = 0;

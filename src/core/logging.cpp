@@ -116,6 +116,7 @@ Expected<Settings> buildSettings(const LoggingConfig& config, std::string_view c
 // stderr is still that stream, log to the journal directly, with priorities and the category
 // as SYSLOG_IDENTIFIER-independent field, instead of as plain text lines.
 bool stderrIsTheJournal() {
+  // NOLINTNEXTLINE(concurrency-mt-unsafe): read at start-up, before any thread exists
   const char* js = std::getenv("JOURNAL_STREAM");
   if (!js) return false;
   unsigned long long dev = 0, ino = 0;

@@ -32,7 +32,7 @@ UnpackResult unpackWords(std::span<const std::uint8_t> src, std::size_t stride, 
   for (int y = 0; y < dst.rows; ++y) {
     const std::uint8_t* in = src.data() + static_cast<std::size_t>(y) * stride;
     auto* out = dst.ptr<std::uint16_t>(y);
-    for (int x = 0; x < dst.cols; ++x) {
+    for (std::size_t x = 0; x < static_cast<std::size_t>(dst.cols); ++x) {
       const auto v = static_cast<std::uint16_t>(in[2 * x] | (in[2 * x + 1] << 8));
       out[x] = v;
       over |= static_cast<std::uint16_t>(v & ~limit);
@@ -201,7 +201,7 @@ UnpackResult packImage(PixelFormat f, const cv::Mat& src, std::size_t stride,
       case PixelFormat::mono10:
       case PixelFormat::mono12:
       case PixelFormat::mono16:
-        for (int x = 0; x < src.cols; ++x) {
+        for (std::size_t x = 0; x < static_cast<std::size_t>(src.cols); ++x) {
           out[2 * x] = static_cast<std::uint8_t>(in[x] & 0xff);
           out[2 * x + 1] = static_cast<std::uint8_t>(in[x] >> 8);
         }

@@ -325,14 +325,14 @@ std::string formatFrameRow(const FrameEntry& e) {
 
 Expected<void> writeAll(std::FILE* f, const std::string& text, const fs::path& path) {
   if (std::fwrite(text.data(), 1, text.size(), f) != text.size() || std::fflush(f) != 0)
-    return fail(fmt::format("{}: write failed: {}", display(path), std::strerror(errno)));
+    return fail(fmt::format("{}: write failed: {}", display(path), systemErrorText(errno)));
   return {};
 }
 
 Expected<std::FILE*> openForWrite(const fs::path& path) {
   std::FILE* f = std::fopen(path.c_str(), "wb");
   if (!f)
-    return fail(fmt::format("{}: cannot create file: {}", display(path), std::strerror(errno)));
+    return fail(fmt::format("{}: cannot create file: {}", display(path), systemErrorText(errno)));
   return f;
 }
 
@@ -819,7 +819,7 @@ Expected<void> SequenceWriter::close() {
     const bool closed = std::fclose(*f) == 0;
     *f = nullptr;
     if ((!ok || !closed) && errors.empty())
-      errors = fmt::format("{}: write or close failed: {}", display(path), std::strerror(errno));
+      errors = fmt::format("{}: write or close failed: {}", display(path), systemErrorText(errno));
   }
   if (!errors.empty()) return fail(errors);
   return {};

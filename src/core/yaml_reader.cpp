@@ -45,8 +45,8 @@ std::string Range::describe() const {
   return "must be a finite number";
 }
 
-YamlMap::YamlMap(YAML::Node node, std::shared_ptr<const std::string> file, std::string path)
-    : node_(std::move(node)),
+YamlMap::YamlMap(const YAML::Node& node, std::shared_ptr<const std::string> file, std::string path)
+    : node_(node),
       file_(std::move(file)),
       path_(std::move(path)),
       read_(std::make_shared<std::set<std::string, std::less<>>>()) {}
@@ -199,7 +199,7 @@ std::string YamlMap::string(std::string_view key) {
 }
 
 std::string YamlMap::string(std::string_view key, std::string fallback) {
-  return has(key) ? string(key) : fallback;
+  return has(key) ? string(key) : std::move(fallback);
 }
 
 std::string YamlMap::choice(std::string_view key, std::span<const std::string_view> allowed) {
@@ -211,7 +211,7 @@ std::string YamlMap::choice(std::string_view key, std::span<const std::string_vi
 
 std::string YamlMap::choice(std::string_view key, std::span<const std::string_view> allowed,
                             std::string fallback) {
-  return has(key) ? choice(key, allowed) : fallback;
+  return has(key) ? choice(key, allowed) : std::move(fallback);
 }
 
 std::vector<double> YamlMap::numbers(std::string_view key, std::size_t n, const Range& range) {

@@ -109,7 +109,7 @@ class YamlMap {
   std::vector<std::string> keys();
 
  private:
-  YamlMap(YAML::Node node, std::shared_ptr<const std::string> file, std::string path);
+  YamlMap(const YAML::Node& node, std::shared_ptr<const std::string> file, std::string path);
   YAML::Node value(std::string_view key) const;  // marks the key as read; throws when missing
   std::string childPath(std::string_view key) const;
   int lineOf(std::string_view key) const;

@@ -8,6 +8,7 @@
 
 namespace trainmouse::fusion {
 
+// NOLINTNEXTLINE(performance-enum-size): indexes Eigen matrices, whose index type is int
 enum StateIndex : int {
   kS = 0,           // along-track position since the start of the run, m
   kV,               // speed, m/s, forward positive

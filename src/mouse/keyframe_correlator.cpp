@@ -223,8 +223,9 @@ Expected<KeyframeCorrelator> KeyframeCorrelator::create(const TopViewGeometry& g
         "rectified region with a border");
   k.template_rect_ = cv::Rect(0, 0, tw, th);
   k.template_.create(th, tw, CV_32FC1);
-  k.magnitude_.reserve(static_cast<std::size_t>(tw * th));
-  k.tmpl_index_.reserve(static_cast<std::size_t>(tw * th));
+  const auto pixels = static_cast<std::size_t>(tw) * static_cast<std::size_t>(th);
+  k.magnitude_.reserve(pixels);
+  k.tmpl_index_.reserve(pixels);
   for (auto* v : {&k.ground_x_, &k.ground_y_}) v->reserve(kMaxRefinePixels);
   for (auto* v : {&k.tmpl_value_, &k.tmpl_gx_, &k.tmpl_gy_}) v->reserve(kMaxRefinePixels);
   return k;
@@ -242,7 +243,7 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
   last_offset_ = 0.0;
 
   // Pixels with a gradient above eps_G (paper), the strongest first up to the budget.
-  magnitude_.assign(static_cast<std::size_t>(tw * th), 0.0f);
+  magnitude_.assign(static_cast<std::size_t>(tw) * static_cast<std::size_t>(th), 0.0f);
   tmpl_index_.clear();
   const float eps2 = static_cast<float>(params_.gradient_threshold * params_.gradient_threshold);
   for (int r = 1; r < th - 1; ++r) {
@@ -254,7 +255,8 @@ bool KeyframeCorrelator::setKeyframe(const cv::Mat& top, const Eigen::Matrix3d& 
       const float gy = 0.5f * (down[c] - up[c]);
       const float m = gx * gx + gy * gy;
       if (m > eps2) {
-        magnitude_[static_cast<std::size_t>(r * tw + c)] = m;
+        magnitude_[static_cast<std::size_t>(r) * static_cast<std::size_t>(tw) +
+                   static_cast<std::size_t>(c)] = m;
         tmpl_index_.push_back(r * tw + c);
       }
     }

@@ -15,7 +15,9 @@ namespace {
 constexpr double absolute(double x) {
   return x < 0 ? -x : x;
 }
-constexpr std::int64_t roundHalfAway(double x) {  // only for the table's limits (exact halves)
+// Only for the table's limits (exact halves), at compile time, where std::llround is not constexpr.
+constexpr std::int64_t roundHalfAway(double x) {
+  // NOLINTNEXTLINE(bugprone-incorrect-roundings): inputs are exact halves or integers
   return x < 0 ? -static_cast<std::int64_t>(-x + 0.5) : static_cast<std::int64_t>(x + 0.5);
 }
 constexpr std::int64_t rawOf(const SignalSpec& s, double physical) {

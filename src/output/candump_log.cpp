@@ -100,6 +100,7 @@ Expected<CandumpRecord> parseCandumpLine(std::string_view line, std::string_view
   constexpr auto kMaxSeconds =
       static_cast<std::uint64_t>(std::numeric_limits<std::int64_t>::max() / kNsPerS) - 1;
   if (!seconds || *seconds > kMaxSeconds) return bad("timestamp seconds out of range");
+  if (!micros) return bad("timestamp microseconds out of range");
 
   // ' IFACE '
   std::string_view rest = line.substr(close + 1);

@@ -57,6 +57,7 @@ LoopSnapshot NavigationLoop::snapshot() const {
   s.v_mps = v_mps_.load(std::memory_order_relaxed);
   s.illuminator_on = illum_on_.load(std::memory_order_relaxed);
   s.input = input_.load(std::memory_order_relaxed);
+  s.illuminator_errors = illuminator_errors_.load(std::memory_order_relaxed);
   return s;
 }
 
@@ -123,7 +124,8 @@ void NavigationLoop::publish(const NavigationStep::Output& out, std::int64_t hos
     }
     if (out_.io->hasInput()) {
       const auto in = out_.io->readInput();
-      input_.store(in && *in ? (**in ? 1 : 0) : -1, std::memory_order_relaxed);
+      const bool known = in && in->has_value();
+      input_.store(known ? (in->value_or(false) ? 1 : 0) : -1, std::memory_order_relaxed);
     }
   }
   if (out_.records) {
@@ -182,7 +184,8 @@ void NavigationLoop::run(const std::atomic<bool>& stop, IterationObserver* obser
     if (out_.io && out_.io->hasIlluminator()) {
       const bool was = illuminator_.on();
       const bool on = illuminator_.update(meanBrightness(frame->image, opt_.bit_depth));
-      if (on != was) out_.io->setIlluminator(on);
+      if (on != was && !out_.io->setIlluminator(on))
+        illuminator_errors_.fetch_add(1, std::memory_order_relaxed);
       illum_on_.store(on, std::memory_order_relaxed);
     }
     channel.release(frame);

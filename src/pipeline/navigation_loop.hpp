@@ -63,7 +63,8 @@ struct LoopSnapshot {
   double s_m = 0.0;
   double v_mps = 0.0;
   bool illuminator_on = false;
-  int input = -1;  // -1 unused or unreadable, else 0 / 1
+  std::uint64_t illuminator_errors = 0;  // switching the illuminator failed
+  int input = -1;                        // -1 unused or unreadable, else 0 / 1
 };
 
 class NavigationLoop {
@@ -111,6 +112,7 @@ class NavigationLoop {
   std::atomic<std::uint16_t> reasons_{0};
   std::atomic<double> s_m_{0.0}, v_mps_{0.0};
   std::atomic<int> input_{-1};
+  std::atomic<std::uint64_t> illuminator_errors_{0};
   std::atomic<bool> realtime_degraded_{false};
 };
 

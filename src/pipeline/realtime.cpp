@@ -20,7 +20,7 @@ std::string applyToCurrentThread(const ThreadSettings& settings) {
     CPU_SET(static_cast<unsigned>(settings.cpu), &set);
     if (const int e = pthread_setaffinity_np(pthread_self(), sizeof set, &set); e != 0)
       add(fmt::format("CPU affinity {} of thread {}: {}", settings.cpu, settings.name,
-                      std::strerror(e)));
+                      systemErrorText(e)));
   }
   if (settings.priority > 0) {
     sched_param param{};
@@ -29,7 +29,7 @@ std::string applyToCurrentThread(const ThreadSettings& settings) {
       add(
           fmt::format("SCHED_FIFO priority {} of thread {}: {} (needs CAP_SYS_NICE or "
                       "LimitRTPRIO)",
-                      settings.priority, settings.name, std::strerror(e)));
+                      settings.priority, settings.name, systemErrorText(e)));
   }
   return problems;
 }
@@ -37,7 +37,7 @@ std::string applyToCurrentThread(const ThreadSettings& settings) {
 std::string lockProcessMemory() {
   if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
     return fmt::format("mlockall: {} (needs CAP_IPC_LOCK or LimitMEMLOCK=infinity)",
-                       std::strerror(errno));
+                       systemErrorText(errno));
   return {};
 }
 

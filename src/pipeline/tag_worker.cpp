@@ -15,7 +15,7 @@ TagWorker::~TagWorker() {
 }
 
 void TagWorker::start() {
-  thread_ = std::jthread([this](std::stop_token st) { run(st); });
+  thread_ = std::jthread([this](const std::stop_token& st) { run(st); });
 }
 
 void TagWorker::stop() {
@@ -25,7 +25,7 @@ void TagWorker::stop() {
   }
 }
 
-void TagWorker::run(std::stop_token stop) {
+void TagWorker::run(const std::stop_token& stop) {
   if (const std::string problem = applyToCurrentThread(thread_settings_); !problem.empty()) {
     realtime_ok_.store(false, std::memory_order_release);
     logger("pipeline")

@@ -52,7 +52,7 @@ class TagWorker {
   bool realtimeApplied() const { return realtime_ok_.load(std::memory_order_acquire); }
 
  private:
-  void run(std::stop_token stop);
+  void run(const std::stop_token& stop);
 
   FrameChannel& frames_in_;
   TagFixEstimator& estimator_;

@@ -41,7 +41,7 @@ class FileBytes final : public ByteSource {
   static std::unique_ptr<FileBytes> open(const fs::path& p, std::string& error) {
     const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
     if (fd < 0) {
-      error = std::strerror(errno);
+      error = systemErrorText(errno);
       return nullptr;
     }
     struct stat st {};
@@ -323,6 +323,7 @@ Expected<void> RecordingReader::acceptRecord(std::uint64_t offset, const RecordH
         const YAML::Node n = YAML::Load(text);
         if (n.IsMap() && n["format"] && n["format"].IsScalar()) format = n["format"].Scalar();
       } catch (const YAML::Exception&) {
+        format.clear();  // not YAML: no format named, which is reported below
       }
       if (format != kRecordingFormat)
         return fail(fmt::format("{}: format: '{}' is not '{}'", where, format, kRecordingFormat));

@@ -27,7 +27,7 @@ Expected<void> writeAllAt(int fd, const std::string& file, std::span<const iovec
     const ssize_t n = ::writev(fd, v.data() + first, static_cast<int>(v.size() - first));
     if (n < 0) {
       if (errno == EINTR) continue;
-      return fail(fmt::format("{}: write failed: {}", file, std::strerror(errno)));
+      return fail(fmt::format("{}: write failed: {}", file, systemErrorText(errno)));
     }
     auto left = static_cast<std::size_t>(n);
     while (first < v.size() && left >= v[first].iov_len) left -= v[first++].iov_len;
@@ -95,7 +95,7 @@ Expected<StreamWriter> StreamWriter::create(const fs::path& dir, StreamOptions o
   w.options_ = o;
   w.file_ = (dir / kStreamFile).string();
   w.fd_ = ::open(w.file_.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_APPEND | O_CLOEXEC, 0644);
-  if (w.fd_ < 0) return fail(fmt::format("{}: cannot create: {}", w.file_, std::strerror(errno)));
+  if (w.fd_ < 0) return fail(fmt::format("{}: cannot create: {}", w.file_, systemErrorText(errno)));
   w.records_.reserve(1 << 16);
   if (auto r = w.writeText(RecordType::stream,
                            fmt::format("format: {}\nwriter: trainmouse\n", kRecordingFormat));
@@ -181,16 +181,17 @@ Expected<void> StreamWriter::close(const std::string& end_yaml) {
   if (fd_ < 0) return fail(fmt::format("{}: writer is closed", file_));
   auto r = writeText(RecordType::end, end_yaml);
   if (r && ::fdatasync(fd_) != 0)
-    r = fail(fmt::format("{}: fdatasync failed: {}", file_, std::strerror(errno)));
+    r = fail(fmt::format("{}: fdatasync failed: {}", file_, systemErrorText(errno)));
   if (::close(fd_) != 0 && r)
-    r = fail(fmt::format("{}: close failed: {}", file_, std::strerror(errno)));
+    r = fail(fmt::format("{}: close failed: {}", file_, systemErrorText(errno)));
   fd_ = -1;
   if (!r) return r;
   // The index last: a crash before this line leaves a stream the reader indexes itself.
   const auto index = encodeIndex(records_, offset_, offset_);
   const fs::path tmp = dir_ / (std::string(kIndexFile) + ".tmp");
   const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-  if (fd < 0) return fail(fmt::format("{}: cannot create: {}", tmp.string(), std::strerror(errno)));
+  if (fd < 0)
+    return fail(fmt::format("{}: cannot create: {}", tmp.string(), systemErrorText(errno)));
   const iovec part{const_cast<std::uint8_t*>(index.data()), index.size()};
   auto w = writeAllAt(fd, tmp.string(), std::span(&part, 1));
   if (w && ::fdatasync(fd) != 0) w = fail(fmt::format("{}: fdatasync failed", tmp.string()));
@@ -253,7 +254,7 @@ Expected<std::unique_ptr<RecordingWriter>> RecordingWriter::create(const fs::pat
   w->lanes_ = std::move(lanes);
   for (auto& l : w->lanes_) w->by_camera_[static_cast<std::size_t>(l->setup.camera)] = l.get();
   w->bytes_.store(w->stream_.bytesWritten());
-  w->thread_ = std::jthread([raw = w.get()](std::stop_token st) { raw->run(st); });
+  w->thread_ = std::jthread([raw = w.get()](const std::stop_token& st) { raw->run(st); });
   return w;
 }
 
@@ -290,9 +291,9 @@ bool RecordingWriter::submit(RecordCamera camera, const CameraFrame& frame,
 bool RecordingWriter::writeOne(Lane& lane) {
   const auto slot = lane.ready->tryPop();
   if (!slot) return false;
-  Slot& s = lane.slots[*slot];
   bool written = false;
   if (!failed_.load(std::memory_order_relaxed)) {
+    const Slot& s = lane.slots[*slot];
     RecordHeader h;
     h.type = RecordType::frame;
     h.camera = static_cast<std::uint8_t>(lane.setup.camera);
@@ -340,15 +341,15 @@ bool RecordingWriter::writeOne(Lane& lane) {
   return true;
 }
 
-void RecordingWriter::run(std::stop_token stop) {
+void RecordingWriter::run(const std::stop_token& stop) {
   while (true) {
     bool any = false;
-    for (auto& l : lanes_) any = writeOne(*l) || any;
+    for (const auto& l : lanes_) any = writeOne(*l) || any;
     if (!any) {
       if (stop.stop_requested()) {
         // Drain: submissions that raced with the stop request.
         bool more = false;
-        for (auto& l : lanes_) more = writeOne(*l) || more;
+        for (const auto& l : lanes_) more = writeOne(*l) || more;
         if (!more) return;
         continue;
       }

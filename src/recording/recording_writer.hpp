@@ -131,7 +131,7 @@ class RecordingWriter {
   };
 
   RecordingWriter(StreamWriter stream, std::filesystem::path dir);
-  void run(std::stop_token stop);
+  void run(const std::stop_token& stop);
   bool writeOne(Lane& lane);  // false when nothing was ready
 
   StreamWriter stream_;

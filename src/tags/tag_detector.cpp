@@ -117,7 +117,7 @@ Expected<std::vector<TagDetection>> TagDetector::detect(const cv::Mat& image) co
   const double ox = roi.x, oy = roi.y;
   for (int i = 0; i < n; ++i) {
     apriltag_detection_t* det = nullptr;
-    zarray_get(found.get(), i, &det);
+    zarray_get(found.get(), i, static_cast<void*>(&det));
     if (det->hamming > p.max_hamming || det->decision_margin < p.min_decision_margin) {
       ++impl_->refused;
       continue;

@@ -92,7 +92,8 @@ std::vector<std::string> enumerationEntries(ArvCamera* camera, const char* featu
   std::vector<std::string> out;
   if (entries != nullptr) {
     for (guint i = 0; i < n; ++i) out.emplace_back(text(entries[i]));
-    g_free(entries);  // transfer container: the strings belong to the genicam tree
+    g_free(
+        static_cast<void*>(entries));  // transfer container: the strings belong to the genicam tree
   }
   return out;
 }

@@ -39,7 +39,7 @@ inline double fastFloor(double x) {
 }
 
 // Stream identifiers, so that no two uses of the seed share values.
-enum class Stream : std::uint64_t {
+enum class Stream : std::uint8_t {
   TileTransform = 1,
   Stones = 2,
   SensorNoise = 3,

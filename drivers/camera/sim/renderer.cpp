@@ -432,7 +432,7 @@ void TrackRenderer::cullStructure(const FrameScene& scene, Frame& frame) const {
   }
   if (frame.visible.empty()) return;
   frame.row_visible.resize(static_cast<std::size_t>(cam_.height));
-  const auto w = static_cast<std::size_t>(cam_.width + 1);
+  const auto w = static_cast<std::size_t>(cam_.width) + 1;
   for (int v = 0; v < cam_.height; ++v) {
     double y0 = std::numeric_limits<double>::infinity();
     double y1 = -std::numeric_limits<double>::infinity();

@@ -371,7 +371,7 @@ bool SocketCanTransmitter::transmitting() const {
 }
 
 void SocketCanTransmitter::setError(std::string_view text) {
-  status_.last_error.assign(text.data(), std::min(text.size(), kErrorCapacity));
+  status_.last_error.assign(text.substr(0, kErrorCapacity));
 }
 
 void SocketCanTransmitter::popFront() {
