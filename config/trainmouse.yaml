@@ -134,8 +134,32 @@ sfm:
   grid_cols: 8             # features are spread over a grid of cells, columns (1 .. 64)
   grid_rows: 8             # rows (1 .. 64)
   knn: 5                   # descriptor match candidates per feature (1 .. 20)
-  epipole_tolerance_px: 0.5  # a flow line must pass the predicted epipole this close, pixels
-                             # (> 0). Raise it with a poorer calibration
+  epipole_tolerance_px: 0.5  # the final pass keeps a match whose rotation-compensated end
+                             # point lies this close to the epipolar line through its start
+                             # point and the epipole, pixels (0.01 .. 50). Raise it with a
+                             # poorer calibration
+  fast_threshold: 12       # FAST-9 corner threshold on the 8-bit image, DN (1 .. 200)
+  descriptor_max_distance: 80  # a match candidate differs in at most this many of the 256
+                           # descriptor bits (1 .. 256)
+  coarse_tolerance_px: 3.0 # the first pass, around the predicted rotation, pixels (0.01 .. 100,
+                           # >= epipole_tolerance_px): the prediction is only a prediction
+  search_margin_px: 6.0    # candidates are searched this close to the predicted flow segment,
+                           # pixels (0.5 .. 200)
+  max_flow_px: 400.0       # longest flow line searched, pixels (1 .. 2000)
+  max_depth_factor: 3.0    # the search reaches objects at 1 / this of the ground's depth on the
+                           # same ray (poles, walls), (1 .. 100)
+  min_matches: 30          # fewer kept matches: no estimate this frame (8 .. max_features)
+  min_baseline_m: 0.2      # camera travel since the keyframe needed for an estimate, m
+                           # (0.001 .. 100); below it (at rest) the direction is undefined
+  keyframe_min_fraction: 0.4  # the keyframe is kept while this fraction of its features still
+                           # matches (0 .. 1): longer flow lines, fewer switches (paper)
+  keyframe_max_frames: 30  # and for at most this many frames (1 .. 600)
+  gn_iterations: 8         # Gauss-Newton iterations of each estimation pass (1 .. 100)
+  direction_prior_sigma_rad: 0.02  # how far the estimated direction of motion may leave the
+                           # correlator's, 1 sigma, rad (1e-6 .. 1): keeps the ground plane's
+                           # near-degenerate rotation/translation split apart
+  point_sigma_px: 0.3      # floor of the end-point error used for the covariance, pixels
+                           # (0.001 .. 10)
 
 # The AprilTag detector on the tag camera's frames (src/tags).
 tags:

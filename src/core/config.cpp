@@ -245,9 +245,37 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.max_features = integerIn(m, "max_features", p.max_features, 10, 100000);
     p.grid_cols = integerIn(m, "grid_cols", p.grid_cols, 1, 64);
     p.grid_rows = integerIn(m, "grid_rows", p.grid_rows, 1, 64);
+    if (p.max_features < p.grid_cols * p.grid_rows)
+      m.fail("max_features", fmt::format("must be at least one per grid cell ({} x {}), got {}",
+                                         p.grid_cols, p.grid_rows, p.max_features));
     p.knn = integerIn(m, "knn", p.knn, 1, 20);
     p.epipole_tolerance_px =
-        m.number("epipole_tolerance_px", p.epipole_tolerance_px, Range::positive());
+        m.number("epipole_tolerance_px", p.epipole_tolerance_px, Range::closed(0.01, 50.0));
+    p.fast_threshold = integerIn(m, "fast_threshold", p.fast_threshold, 1, 200);
+    p.descriptor_max_distance =
+        integerIn(m, "descriptor_max_distance", p.descriptor_max_distance, 1, 256);
+    p.coarse_tolerance_px =
+        m.number("coarse_tolerance_px", p.coarse_tolerance_px, Range::closed(0.01, 100.0));
+    if (p.coarse_tolerance_px < p.epipole_tolerance_px)
+      m.fail("coarse_tolerance_px",
+             fmt::format("must be >= sfm.epipole_tolerance_px ({}), got {}",
+                         formatNumber(p.epipole_tolerance_px),
+                         formatNumber(p.coarse_tolerance_px)));
+    p.search_margin_px = m.number("search_margin_px", p.search_margin_px, Range::closed(0.5, 200.0));
+    p.max_flow_px = m.number("max_flow_px", p.max_flow_px, Range::closed(1.0, 2000.0));
+    p.max_depth_factor = m.number("max_depth_factor", p.max_depth_factor, Range::closed(1.0, 100.0));
+    p.min_matches = integerIn(m, "min_matches", p.min_matches, 8, 100000);
+    if (p.min_matches > p.max_features)
+      m.fail("min_matches", fmt::format("must be <= sfm.max_features ({}), got {}",
+                                        p.max_features, p.min_matches));
+    p.min_baseline_m = m.number("min_baseline_m", p.min_baseline_m, Range::closed(0.001, 100.0));
+    p.keyframe_min_fraction =
+        m.number("keyframe_min_fraction", p.keyframe_min_fraction, Range::closed(0.0, 1.0));
+    p.keyframe_max_frames = integerIn(m, "keyframe_max_frames", p.keyframe_max_frames, 1, 600);
+    p.gn_iterations = integerIn(m, "gn_iterations", p.gn_iterations, 1, 100);
+    p.direction_prior_sigma_rad = m.number("direction_prior_sigma_rad",
+                                           p.direction_prior_sigma_rad, Range::closed(1e-6, 1.0));
+    p.point_sigma_px = m.number("point_sigma_px", p.point_sigma_px, Range::closed(0.001, 10.0));
     m.finish();
   }
 

@@ -4,7 +4,7 @@ foreach(src IN LISTS unit_tests)
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE trainmouse_core trainmouse_mouse trainmouse_sim GTest::gtest_main)
-  foreach(lib IN ITEMS trainmouse_fusion trainmouse_output trainmouse_socketcan trainmouse_replay
+  foreach(lib IN ITEMS trainmouse_sfm trainmouse_fusion trainmouse_output trainmouse_socketcan trainmouse_replay
                    trainmouse_pipeline trainmouse_replay_source trainmouse_gpiod
                    trainmouse_v4l2 trainmouse_aravis trainmouse_tags)
     if(TARGET ${lib})

@@ -129,6 +129,19 @@ TEST(Config, ShippedConfigEqualsStructDefaults) {
   EXPECT_EQ(c.sfm.grid_rows, d.sfm.grid_rows);
   EXPECT_EQ(c.sfm.knn, d.sfm.knn);
   EXPECT_EQ(c.sfm.epipole_tolerance_px, d.sfm.epipole_tolerance_px);
+  EXPECT_EQ(c.sfm.fast_threshold, d.sfm.fast_threshold);
+  EXPECT_EQ(c.sfm.descriptor_max_distance, d.sfm.descriptor_max_distance);
+  EXPECT_EQ(c.sfm.coarse_tolerance_px, d.sfm.coarse_tolerance_px);
+  EXPECT_EQ(c.sfm.search_margin_px, d.sfm.search_margin_px);
+  EXPECT_EQ(c.sfm.max_flow_px, d.sfm.max_flow_px);
+  EXPECT_EQ(c.sfm.max_depth_factor, d.sfm.max_depth_factor);
+  EXPECT_EQ(c.sfm.min_matches, d.sfm.min_matches);
+  EXPECT_EQ(c.sfm.min_baseline_m, d.sfm.min_baseline_m);
+  EXPECT_EQ(c.sfm.keyframe_min_fraction, d.sfm.keyframe_min_fraction);
+  EXPECT_EQ(c.sfm.keyframe_max_frames, d.sfm.keyframe_max_frames);
+  EXPECT_EQ(c.sfm.gn_iterations, d.sfm.gn_iterations);
+  EXPECT_EQ(c.sfm.direction_prior_sigma_rad, d.sfm.direction_prior_sigma_rad);
+  EXPECT_EQ(c.sfm.point_sigma_px, d.sfm.point_sigma_px);
 
   EXPECT_EQ(c.tag_detector.enabled, d.tag_detector.enabled);
   EXPECT_EQ(c.tag_detector.family, d.tag_detector.family);

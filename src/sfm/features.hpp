@@ -1,0 +1,84 @@
+#pragma once
+// Corner features over the whole track-camera image, with binary descriptors, in a fixed budget
+// spread over a grid of cells and in a deterministic order.
+//
+// FAST-9 corners (segment test on the 16-pixel circle) and 256-bit BRIEF descriptors (ORB's
+// binary test on 5x5 box sums, unsteered: between two frames of a train's camera the image does
+// not rotate in plane). Both are written here rather than taken from cv::FAST / cv::ORB: those
+// allocate on every call (an AutoBuffer per image in FAST; pyramids, key-point vectors and a
+// blur in ORB), and the 60 Hz loop must not allocate in its steady state. The result does not
+// depend on the thread count: everything runs on the calling thread.
+#include <Eigen/Core>
+#include <array>
+#include <cstdint>
+#include <opencv2/core.hpp>
+#include <vector>
+
+#include "core/config.hpp"
+#include "core/error.hpp"
+#include "core/geometry.hpp"
+
+namespace trainmouse::sfm {
+
+using Descriptor = std::array<std::uint64_t, 4>;  // 256 bits
+
+inline int hammingDistance(const Descriptor& a, const Descriptor& b) {
+  return __builtin_popcountll(a[0] ^ b[0]) + __builtin_popcountll(a[1] ^ b[1]) +
+         __builtin_popcountll(a[2] ^ b[2]) + __builtin_popcountll(a[3] ^ b[3]);
+}
+
+struct Feature {
+  int x = 0, y = 0;  // pixel of the corner
+  int score = 0;     // FAST response: summed contrast above the threshold on the ring
+};
+
+// Total order of features: strongest first, then by row, then by column. Every sort and tie
+// break of the module uses it, so the order never depends on how the features were found.
+inline bool strongerThan(const Feature& a, const Feature& b) {
+  if (a.score != b.score) return a.score > b.score;
+  if (a.y != b.y) return a.y < b.y;
+  return a.x < b.x;
+}
+
+// One frame's features, structure of arrays; capacity fixed at create().
+struct FeatureSet {
+  std::vector<Feature> points;
+  std::vector<Descriptor> descriptors;
+  std::vector<Eigen::Vector2d> normalised;  // undistorted normalised image coordinates
+  std::size_t size() const { return points.size(); }
+  void reserve(std::size_t n);
+  void clear();
+};
+
+class FeatureExtractor {
+ public:
+  // camera: the track camera (size, bit depth, K, distortion); params: the sfm section.
+  static Expected<FeatureExtractor> create(const CameraModel& camera, const SfmParams& params);
+
+  // image: CV_8UC1 or CV_16UC1 of the camera's size. gray receives the 8-bit image (reused when
+  // its size and type fit), out the features in the order of strongerThan().
+  void extract(const cv::Mat& image, cv::Mat& gray, FeatureSet& out);
+
+  const CameraModel& camera() const { return camera_; }
+  // Pixel -> undistorted normalised coordinates (with the camera's distortion).
+  Eigen::Vector2d normalise(double x, double y) const;
+
+  static constexpr int kBorder = 18;  // descriptor patch (15) + box (2) + 1
+
+ private:
+  FeatureExtractor() = default;
+  void detect(const cv::Mat& gray);
+  void describe(const Feature& f, Descriptor& d) const;
+
+  CameraModel camera_;
+  SfmParams params_;
+  int cells_ = 0, per_cell_ = 0;
+  std::array<int, 16> ring_{};  // offsets of the FAST circle in the 8-bit image
+  std::array<std::array<std::int8_t, 4>, 256> pattern_{};  // x1 y1 x2 y2 of each bit
+  cv::Mat integral_;                                       // CV_32S box sums
+  cv::Mat score_;                                          // CV_32S, 0 off corners
+  std::vector<Feature> corners_, kept_, cell_sorted_;
+  std::vector<int> cell_count_, cell_start_;
+};
+
+}  // namespace trainmouse::sfm

@@ -1,0 +1,135 @@
+#pragma once
+// Rotation and direction of motion between a keyframe and the current frame, from features
+// matched under the epipole the correlator predicts (paper, "Robust Key-frame-based Monocular
+// Motion Estimation"). No RANSAC, no randomness: every choice is made by a total order.
+//
+// 1. Candidates: the knn features of the current frame nearest in descriptor distance, among
+//    those inside a window around the predicted flow segment of each keyframe feature.
+// 2. Rotation compensation with the predicted R (paper: l = R^T p, p' = f l / l_z): the flow of
+//    a static point is then pure translation, a segment on the line through its start point and
+//    the epipole. Per feature the candidate closest to that line within coarse_tolerance_px is
+//    kept (ties: descriptor distance, then line distance, then feature order); a current
+//    feature claimed twice goes to the better claim.
+// 3. The kept end points are refined to sub-pixel (translation of a 7x7 patch, Lucas-Kanade).
+// 4. Gauss-Newton (Eigen) on rotation and translation direction, started from the prediction,
+//    with Cauchy weights; then only matches within epipole_tolerance_px of the estimated
+//    epipolar lines are kept and the estimate is repeated as plain least squares.
+// 5. The epipole by the paper's pseudo-inverse on the rotation-compensated flow lines, and the
+//    covariances from how far the lines miss it (paper's P) and from the normal equations.
+//
+// The tolerance is measured at the end point (its distance from the epipolar line through the
+// start point and the epipole), not at the epipole: the paper's "passes the epipole within
+// 0.5 px" grows with the ratio of the distance to the epipole to the flow length, which makes
+// short flow lines fail and long ones pass anything; the end point's distance is the detection
+// error itself, the same for every line.
+#include <Eigen/Core>
+#include <cstdint>
+#include <opencv2/core.hpp>
+#include <string_view>
+#include <vector>
+
+#include "core/config.hpp"
+#include "core/error.hpp"
+#include "core/geometry.hpp"
+#include "sfm/features.hpp"
+
+namespace trainmouse::sfm {
+
+// What is known of the motion since the keyframe before looking at the images. Keyframe camera
+// coordinates (x right, y down, z forward); a point X of the keyframe camera is
+// R * (X - T) in the current one.
+struct MotionPrediction {
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d T = Eigen::Vector3d::Zero();  // current camera centre, metres
+  // The ground plane in the keyframe camera: unit normal pointing up and the camera's height.
+  Eigen::Vector3d ground_up{0.0, -1.0, 0.0};
+  double height_m = 2.6;
+  double sigma_z = 0.0;  // the correlator's along-track sigma, m
+};
+
+struct MotionEstimate {
+  bool valid = false;
+  std::string_view status = "none";                     // "ok" or why not
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();      // keyframe -> current camera
+  Eigen::Vector3d direction = Eigen::Vector3d::Zero();  // unit, keyframe camera coordinates
+  // Rotation uncertainty: covariance of a small rotation w in R = exp([w]x) R_est, rad^2.
+  Eigen::Matrix3d rotation_cov = Eigen::Matrix3d::Zero();
+  Eigen::Vector2d epipole_px = Eigen::Vector2d::Zero();  // from the principal point, pixels
+  Eigen::Matrix2d epipole_cov_px2 = Eigen::Matrix2d::Zero();
+  // Paper's P: the spread of the flow lines' miss distances scaled to metres at the camera's
+  // travel (image x and y axes), with sigma_z^2 of the correlator as the third (z) entry.
+  Eigen::Matrix3d motion_cov_m2 = Eigen::Matrix3d::Zero();
+  int features = 0;           // keyframe features
+  int candidates = 0;         // keyframe features with at least one candidate in their window
+  int kept = 0;               // matches used by the final estimate
+  int rejected = 0;           // features with candidates but no kept match
+  double rms_px = 0.0;        // final residual rms at the end points
+  double mean_flow_px = 0.0;  // mean length of the compensated flow lines
+  double max_miss_px = 0.0;   // largest miss distance at the epipole
+  int iterations = 0;
+};
+
+struct Match {
+  int kf = 0, cur = 0;          // indices into the keyframe's and the current frame's feature sets
+  int distance = 0;             // Hamming
+  double line_px = 0.0;         // end point from the predicted epipolar line (first pass)
+  Eigen::Vector2d start{0, 0};  // keyframe, normalised
+  Eigen::Vector2d end{0, 0};    // current, normalised, refined
+  Eigen::Vector2d end_px{0, 0};
+  double weight = 1.0;
+  double residual_px = 0.0;
+};
+
+class MotionEstimator {
+ public:
+  static Expected<MotionEstimator> create(const CameraModel& camera, const SfmParams& params);
+
+  // kf_gray / cur_gray: the 8-bit images the feature sets were extracted from.
+  const MotionEstimate& estimate(const FeatureSet& kf, const cv::Mat& kf_gray,
+                                 const FeatureSet& cur, const cv::Mat& cur_gray,
+                                 const MotionPrediction& prediction);
+
+  // The matches of the last estimate() (after the final filter) and every candidate per
+  // keyframe feature (indices into the current set, -1 unused): for tests and benchmarks.
+  const std::vector<Match>& matches() const { return final_; }
+  const std::vector<Match>& firstPass() const { return first_; }
+  int candidate(int kf_index, int k) const {
+    return candidates_[static_cast<std::size_t>(kf_index * params_.knn + k)].cur;
+  }
+  int candidateCount(int kf_index) const {
+    return candidate_count_[static_cast<std::size_t>(kf_index)];
+  }
+
+ private:
+  MotionEstimator() = default;
+  void collectCandidates(const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p);
+  void chooseFirstPass(const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p);
+  bool refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, const Feature& start,
+              Eigen::Vector2d& end_px) const;
+  // Gauss-Newton from (R, T); robust: Cauchy weights. Returns the normal matrix of the last
+  // iteration (5x5: rotation, two direction components).
+  int solve(std::vector<Match>& set, const Eigen::Vector3d& prior_direction, bool robust,
+            Eigen::Matrix3d& R, Eigen::Vector3d& T, Eigen::Matrix<double, 5, 5>& normal) const;
+  void finish(const MotionPrediction& p, const Eigen::Matrix<double, 5, 5>& normal);
+
+  CameraModel camera_;
+  SfmParams params_;
+  double f_ = 1.0;  // focal length, pixels (fx)
+  MotionEstimate out_;
+  // Current features compensated by the predicted rotation, bucketed in a grid.
+  std::vector<Eigen::Vector2d> compensated_;
+  static constexpr int kGridMax = 64;
+  double grid_x0_ = 0, grid_y0_ = 0, grid_cell_ = 1;
+  int grid_cols_ = 0, grid_rows_ = 0;
+  std::vector<int> grid_count_, grid_start_, grid_items_;
+  struct Candidate {
+    int cur = -1;
+    int distance = 0;
+  };
+  std::vector<Candidate> candidates_;  // knn per keyframe feature
+  std::vector<int> candidate_count_;
+  std::vector<int> owner_;  // per current feature: the first-pass match claiming it
+  std::vector<Match> first_, final_;
+};
+
+}  // namespace trainmouse::sfm

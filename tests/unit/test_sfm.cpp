@@ -1,0 +1,473 @@
+// The SfM module (src/sfm) on exactly rendered image pairs: a textured keyframe image painted
+// onto the ground plane and a wall ahead, seen again from a camera that moved and turned by a
+// known amount (one homography per plane, nearest plane wins, cv::remap).
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+#include <cstring>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+#include <vector>
+
+#include "core/config.hpp"
+#include "core/geometry.hpp"
+#include "sfm/features.hpp"
+#include "sfm/motion_estimator.hpp"
+#include "sfm/sfm_tracker.hpp"
+
+using namespace trainmouse;
+using namespace trainmouse::sfm;
+
+namespace {
+
+Config defaultConfig() {
+  Config c;
+  c.track.model = CameraModel{};  // 1280x1024, fx 1400, mount 2.6 m, pitch 0.35 rad
+  return c;
+}
+
+// A grey texture with corners at all scales the detector sees (seeded: the same every run).
+cv::Mat texture(int width, int height, std::uint64_t seed) {
+  cv::RNG rng(seed);
+  cv::Mat noise(height / 4, width / 4, CV_32F);
+  rng.fill(noise, cv::RNG::UNIFORM, 0.0, 1.0);
+  cv::Mat big;
+  cv::resize(noise, big, cv::Size(width, height), 0, 0, cv::INTER_CUBIC);
+  cv::Mat fine(height, width, CV_32F);
+  rng.fill(fine, cv::RNG::UNIFORM, 0.0, 1.0);
+  cv::GaussianBlur(fine, fine, cv::Size(0, 0), 1.2);
+  cv::Mat out;
+  cv::Mat mix = 0.6 * big + 0.4 * fine;
+  mix.convertTo(out, CV_8U, 255.0, 0.0);
+  cv::equalizeHist(out, out);
+  return out;
+}
+
+// The vehicle moved `ds` forward along the chord and turned by body = Rz(yaw) Ry(pitch) Rx(roll);
+// returns the camera motion in the keyframe camera (X_cur = R (X_kf - T)).
+struct CameraMotion {
+  Eigen::Matrix3d R;
+  Eigen::Vector3d T;
+};
+CameraMotion cameraMotion(const Mount& mount, double ds, double yaw, double pitch, double roll) {
+  const Eigen::Matrix3d C = cameraToVehicle(mount);
+  const Eigen::Matrix3d B = rotationZ(yaw) * rotationY(pitch) * rotationX(roll);
+  const Eigen::Vector3d c = cameraCentreInVehicle(mount);
+  const Eigen::Vector3d chord(ds * std::cos(0.5 * yaw), ds * std::sin(0.5 * yaw), 0.0);
+  return {C.transpose() * B.transpose() * C, C.transpose() * (chord + B * c - c)};
+}
+
+struct Plane {
+  Eigen::Vector3d n;  // keyframe camera coordinates: n . X = d
+  double d;
+};
+
+// The scene of the keyframe: the ground 2.6 m below and a wall `wall_m` ahead (vehicle frame).
+std::vector<Plane> scene(const Mount& mount, double wall_m) {
+  const Eigen::Matrix3d C = cameraToVehicle(mount);
+  const Eigen::Vector3d c = cameraCentreInVehicle(mount);
+  return {{C.transpose() * Eigen::Vector3d::UnitZ(), -c.z()},
+          {C.transpose() * Eigen::Vector3d::UnitX(), wall_m - c.x()}};
+}
+
+// The current camera's image: every pixel's ray meets the nearest plane, which is looked up in
+// the keyframe image. Also returns where a keyframe pixel goes (for the truth of matches).
+cv::Mat render(const cv::Mat& kf, const CameraModel& cam, const std::vector<Plane>& planes,
+               const CameraMotion& m) {
+  cv::Mat map_x(kf.size(), CV_32F), map_y(kf.size(), CV_32F);
+  const Eigen::Matrix3d Rt = m.R.transpose();
+  for (int v = 0; v < kf.rows; ++v)
+    for (int u = 0; u < kf.cols; ++u) {
+      const Eigen::Vector3d ray((u - cam.cx()) / cam.fx(), (v - cam.cy()) / cam.fy(), 1.0);
+      const Eigen::Vector3d dir = Rt * ray;
+      double best = std::numeric_limits<double>::infinity();
+      for (const Plane& p : planes) {
+        const double den = p.n.dot(dir);
+        if (std::abs(den) < 1e-12) continue;
+        const double mu = (p.d - p.n.dot(m.T)) / den;
+        if (mu > 0.0 && mu < best) best = mu;
+      }
+      float x = -1.0f, y = -1.0f;
+      if (std::isfinite(best)) {
+        const Eigen::Vector3d X = best * dir + m.T;
+        if (X.z() > 0.0) {
+          x = static_cast<float>(cam.fx() * X.x() / X.z() + cam.cx());
+          y = static_cast<float>(cam.fy() * X.y() / X.z() + cam.cy());
+        }
+      }
+      map_x.at<float>(v, u) = x;
+      map_y.at<float>(v, u) = y;
+    }
+  cv::Mat out;
+  cv::remap(kf, out, map_x, map_y, cv::INTER_CUBIC, cv::BORDER_CONSTANT, cv::Scalar(0));
+  return out;
+}
+
+// Where the keyframe pixel (x, y) is seen in the current camera.
+Eigen::Vector2d project(const CameraModel& cam, const std::vector<Plane>& planes,
+                        const CameraMotion& m, double x, double y) {
+  const Eigen::Vector3d ray((x - cam.cx()) / cam.fx(), (y - cam.cy()) / cam.fy(), 1.0);
+  double best = std::numeric_limits<double>::infinity();
+  for (const Plane& p : planes) {
+    const double den = p.n.dot(ray);
+    if (std::abs(den) < 1e-12) continue;
+    const double lambda = p.d / den;
+    if (lambda > 0.0 && lambda < best) best = lambda;
+  }
+  const Eigen::Vector3d Xc = m.R * (best * ray - m.T);
+  return {cam.fx() * Xc.x() / Xc.z() + cam.cx(), cam.fy() * Xc.y() / Xc.z() + cam.cy()};
+}
+
+double rotationError(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
+  return std::abs(Eigen::AngleAxisd(a * b.transpose()).angle());
+}
+
+struct Pair {
+  cv::Mat kf_gray, cur_gray;
+  FeatureSet kf, cur;
+};
+
+Pair extractPair(FeatureExtractor& fx, const cv::Mat& kf_image, const cv::Mat& cur_image,
+                 int max_features) {
+  Pair p;
+  p.kf.reserve(static_cast<std::size_t>(max_features));
+  p.cur.reserve(static_cast<std::size_t>(max_features));
+  fx.extract(kf_image, p.kf_gray, p.kf);
+  fx.extract(cur_image, p.cur_gray, p.cur);
+  return p;
+}
+
+MotionPrediction predictionFor(const Mount& mount, const CameraMotion& m) {
+  MotionPrediction p;
+  p.R = m.R;
+  p.T = m.T;
+  const Eigen::Matrix3d C = cameraToVehicle(mount);
+  p.ground_up = C.transpose() * Eigen::Vector3d::UnitZ();
+  p.height_m = mount.height_m;
+  p.sigma_z = 1e-3;
+  return p;
+}
+
+}  // namespace
+
+TEST(SfmFeatures, FixedBudgetSpreadOverTheGridInTotalOrder) {
+  const Config c = defaultConfig();
+  auto fx = FeatureExtractor::create(c.track.model, c.sfm);
+  ASSERT_TRUE(fx.has_value()) << fx.error().message;
+  const cv::Mat img = texture(1280, 1024, 7);
+  cv::Mat gray;
+  FeatureSet set;
+  set.reserve(1000);
+  fx->extract(img, gray, set);
+  ASSERT_GT(set.size(), 900u);
+  ASSERT_LE(set.size(), static_cast<std::size_t>(c.sfm.max_features));
+  std::vector<int> per_cell(64, 0);
+  for (std::size_t i = 0; i < set.size(); ++i) {
+    const Feature& f = set.points[i];
+    ++per_cell[static_cast<std::size_t>((f.y * 8 / 1024) * 8 + f.x * 8 / 1280)];
+    if (i > 0) {
+      EXPECT_TRUE(strongerThan(set.points[i - 1], f)) << i;
+    }
+  }
+  for (int n : per_cell) EXPECT_EQ(n, c.sfm.max_features / 64);
+  // A 16-bit frame of the same scene gives the same features.
+  cv::Mat img16;
+  img.convertTo(img16, CV_16U, 1023.0 / 255.0);
+  cv::Mat gray16;
+  FeatureSet set16;
+  set16.reserve(1000);
+  fx->extract(img16, gray16, set16);
+  EXPECT_GT(set16.size(), 900u);
+}
+
+TEST(SfmEstimator, RecoversKnownRotationsOnRenderedPairs) {
+  Config c = defaultConfig();
+  const CameraModel& cam = c.track.model;
+  auto fx = FeatureExtractor::create(cam, c.sfm);
+  auto est = MotionEstimator::create(cam, c.sfm);
+  ASSERT_TRUE(fx && est);
+  const cv::Mat kf_image = texture(1280, 1024, 11);
+  const auto planes = scene(cam.mount, 40.0);
+  struct Case {
+    double ds, yaw, pitch, roll;
+  };
+  const Case cases[] = {{0.5, 0.0, 0.0, 0.0},
+                        {0.5, 0.004, 0.0, 0.0},
+                        {0.8, -0.003, 0.002, 0.0},
+                        {0.4, 0.002, -0.0015, 0.001},
+                        {1.0, 0.006, 0.001, -0.0005}};
+  for (const Case& k : cases) {
+    const CameraMotion truth = cameraMotion(cam.mount, k.ds, k.yaw, k.pitch, k.roll);
+    const cv::Mat cur_image = render(kf_image, cam, planes, truth);
+    Pair p = extractPair(*fx, kf_image, cur_image, c.sfm.max_features);
+    // The prediction is off by 1.5 mrad in rotation and 5 mrad in direction, as the fusion's
+    // and the correlator's would be.
+    MotionPrediction pred = predictionFor(cam.mount, truth);
+    pred.R = Eigen::AngleAxisd(0.0015, Eigen::Vector3d(0.3, 1.0, -0.2).normalized()) * truth.R;
+    pred.T = Eigen::AngleAxisd(0.005, Eigen::Vector3d(0.0, 1.0, 0.0)) * truth.T;
+    const MotionEstimate& e = est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, pred);
+    ASSERT_TRUE(e.valid) << e.status << " ds " << k.ds << " yaw " << k.yaw;
+    EXPECT_GT(e.kept, 100);
+    const double err = rotationError(e.R, truth.R);
+    EXPECT_LT(err, 1.5e-4) << "ds " << k.ds << " yaw " << k.yaw << " kept " << e.kept << " rms "
+                           << e.rms_px;
+    // Better than the prediction it started from, and within its own 4 sigma.
+    EXPECT_LT(err, rotationError(pred.R, truth.R) / 5.0);
+    const Eigen::AngleAxisd d(e.R * truth.R.transpose());
+    const Eigen::Vector3d w = d.angle() * d.axis();
+    EXPECT_LT(w.dot(e.rotation_cov.inverse() * w), 4.0 * 4.0 * 3.0);
+    EXPECT_LT(std::acos(std::min(1.0, e.direction.dot(truth.T.normalized()))), 0.005);
+  }
+}
+
+TEST(SfmEstimator, EpipoleFilterKeepsTheTrueMatchAmongLookAlikes) {
+  Config c = defaultConfig();
+  c.sfm.search_margin_px = 80.0;  // wide: the look-alikes are inside the window
+  c.sfm.knn = 5;
+  const CameraModel& cam = c.track.model;
+  auto fx = FeatureExtractor::create(cam, c.sfm);
+  auto est = MotionEstimator::create(cam, c.sfm);
+  ASSERT_TRUE(fx && est);
+  // A texture repeated every 40 columns: every corner has look-alikes left and right.
+  const cv::Mat tile = texture(40, 1024, 3);
+  cv::Mat kf_image;
+  cv::repeat(tile, 1, 32, kf_image);
+  const auto planes = scene(cam.mount, 1e6);  // ground only
+  const CameraMotion truth = cameraMotion(cam.mount, 0.4, 0.002, 0.0, 0.0);
+  const cv::Mat cur_image = render(kf_image, cam, planes, truth);
+  Pair p = extractPair(*fx, kf_image, cur_image, c.sfm.max_features);
+  MotionPrediction pred = predictionFor(cam.mount, truth);
+  pred.R = Eigen::AngleAxisd(0.001, Eigen::Vector3d::UnitY()) * truth.R;
+  const MotionEstimate& e = est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, pred);
+  ASSERT_TRUE(e.valid) << e.status;
+  ASSERT_GT(e.kept, 50);
+  // The case is what it claims: many features had a look-alike among their candidates at
+  // least as close in descriptor distance as the true match, a period away.
+  int with_lookalike = 0, descriptor_alone_wrong = 0;
+  for (const Match& m : est->matches()) {
+    const Feature& s = p.kf.points[static_cast<std::size_t>(m.kf)];
+    const Eigen::Vector2d t = project(cam, planes, truth, s.x, s.y);
+    EXPECT_LT((m.end_px - t).norm(), 1.0) << "a look-alike was kept for feature " << m.kf;
+    bool lookalike = false;
+    for (int k = 0; k < est->candidateCount(m.kf); ++k) {
+      const Feature& q = p.cur.points[static_cast<std::size_t>(est->candidate(m.kf, k))];
+      if ((Eigen::Vector2d(q.x, q.y) - t).norm() > 20.0) lookalike = true;
+    }
+    with_lookalike += lookalike ? 1 : 0;
+    const Feature& first = p.cur.points[static_cast<std::size_t>(est->candidate(m.kf, 0))];
+    descriptor_alone_wrong += (Eigen::Vector2d(first.x, first.y) - t).norm() > 20.0 ? 1 : 0;
+  }
+  EXPECT_GT(with_lookalike, e.kept / 2);
+  EXPECT_GT(descriptor_alone_wrong, e.kept / 10)
+      << "the best descriptor alone would often be wrong";
+  EXPECT_LT(rotationError(e.R, truth.R), 3e-4);
+}
+
+TEST(SfmEstimator, CovarianceShrinksWithLongerFlowLines) {
+  Config c = defaultConfig();
+  const CameraModel& cam = c.track.model;
+  auto fx = FeatureExtractor::create(cam, c.sfm);
+  auto est = MotionEstimator::create(cam, c.sfm);
+  ASSERT_TRUE(fx && est);
+  const cv::Mat kf_image = texture(1280, 1024, 5);
+  const auto planes = scene(cam.mount, 40.0);
+  double last_flow = 0.0, last_epipole = std::numeric_limits<double>::infinity();
+  double first_epipole = 0.0;
+  for (const double ds : {0.25, 0.5, 1.0}) {
+    const CameraMotion truth = cameraMotion(cam.mount, ds, 0.001, 0.0, 0.0);
+    const cv::Mat cur_image = render(kf_image, cam, planes, truth);
+    Pair p = extractPair(*fx, kf_image, cur_image, c.sfm.max_features);
+    const MotionEstimate& e =
+        est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, predictionFor(cam.mount, truth));
+    ASSERT_TRUE(e.valid) << e.status << " ds " << ds;
+    EXPECT_GT(e.mean_flow_px, last_flow * 1.5);
+    const double epipole = e.epipole_cov_px2.trace();
+    // Shrinks, though slower than 1 / length^2: the end points' error grows a little with the
+    // patch's deformation over a longer travel.
+    EXPECT_LT(epipole, last_epipole * 0.9) << "ds " << ds;
+    if (ds == 0.25) first_epipole = epipole;
+    if (ds == 1.0) {
+      EXPECT_LT(epipole, first_epipole / 2.5);
+    }
+    // The direction of motion (epipole over the focal length) is better known, while the
+    // paper's P (metres at the travel) is the same error seen over a longer travel.
+    EXPECT_GT(e.motion_cov_m2(0, 0), 0.0);
+    EXPECT_EQ(e.motion_cov_m2(2, 2), 1e-6);
+    last_flow = e.mean_flow_px;
+    last_epipole = epipole;
+  }
+}
+
+namespace {
+
+// Two frames through the tracker, every output field as bytes.
+std::vector<unsigned char> trackerRun(int threads) {
+  cv::setNumThreads(threads);
+  Config c = defaultConfig();
+  const CameraModel& cam = c.track.model;
+  auto tracker = SfmTracker::create(c);
+  EXPECT_TRUE(tracker.has_value());
+  const cv::Mat kf_image = texture(1280, 1024, 9);
+  const auto planes = scene(cam.mount, 40.0);
+  std::vector<unsigned char> bytes;
+  auto append = [&bytes](const auto& v) {
+    const auto* b = reinterpret_cast<const unsigned char*>(&v);
+    bytes.insert(bytes.end(), b, b + sizeof v);
+  };
+  for (int frame = 0; frame < 4; ++frame) {
+    const double ds = 0.45 * frame;
+    const double yaw = 0.001 * frame;
+    const CameraMotion m = cameraMotion(cam.mount, ds, yaw, 0.0005 * frame, 0.0);
+    const cv::Mat img = frame == 0 ? kf_image : render(kf_image, cam, planes, m);
+    SfmFrame in;
+    in.frame = frame;
+    in.t_ns = frame * 16'666'667;
+    in.motion_valid = true;
+    in.s_m = ds;
+    in.yaw_rate_rps = 0.001 / 0.016666667;
+    in.mount = cam.mount;
+    in.sigma_z = 1e-3;
+    const SfmResult& r = tracker->process(in, img);
+    if (frame > 0) {
+      EXPECT_TRUE(r.valid) << r.status;
+    }
+    append(r.valid);
+    append(r.yaw_rad);
+    append(r.pitch_rad);
+    append(r.roll_rad);
+    append(r.kept);
+    append(r.rejected);
+    append(r.candidates);
+    append(r.rms_px);
+    append(r.rotation_cov);
+    append(r.direction);
+    append(r.motion_cov_m2);
+    append(r.epipole_px);
+    append(r.next_keyframe);
+    for (const Match& mt : tracker->estimator().matches()) {
+      append(mt.kf);
+      append(mt.cur);
+      append(mt.end);
+    }
+  }
+  return bytes;
+}
+
+}  // namespace
+
+TEST(SfmTracker, RecoversTheVehiclesTurnAndPitch) {
+  Config c = defaultConfig();
+  const CameraModel& cam = c.track.model;
+  auto tracker = SfmTracker::create(c);
+  ASSERT_TRUE(tracker.has_value());
+  const cv::Mat kf_image = texture(1280, 1024, 21);
+  const auto planes = scene(cam.mount, 40.0);
+  SfmFrame in;
+  in.mount = cam.mount;
+  in.motion_valid = true;
+  in.sigma_z = 1e-3;
+  tracker->process(in, kf_image);
+  // 0.6 m on, turned 3 mrad left and pitched 1 mrad; the fusion predicted 2 mrad of turn.
+  const CameraMotion m = cameraMotion(cam.mount, 0.6, 0.003, 0.001, 0.0);
+  in.frame = 1;
+  in.t_ns = 16'666'667;
+  in.s_m = 0.6;
+  in.yaw_rate_rps = 0.002 / 0.016666667;
+  const SfmResult& r = tracker->process(in, render(kf_image, cam, planes, m));
+  ASSERT_TRUE(r.valid) << r.status;
+  EXPECT_NEAR(r.yaw_rad, 0.003, 1e-4);
+  EXPECT_NEAR(r.pitch_rad, 0.001, 1e-4);
+  EXPECT_NEAR(r.roll_rad, 0.0, 1e-4);
+  EXPECT_NEAR(r.yaw_rate_rps, 0.003 / 0.016666667, 6e-3);
+  EXPECT_GT(r.var_yaw, 0.0);
+  EXPECT_LT(std::abs(r.yaw_rad - 0.003), 4.0 * std::sqrt(r.var_yaw));
+  EXPECT_EQ(r.keyframe, 0);
+  EXPECT_GT(r.direction.x(), 0.99);  // forward, in vehicle axes
+}
+
+TEST(SfmTracker, IdenticalOutputOverRunsAndThreadCounts) {
+  const int before = cv::getNumThreads();
+  const auto a = trackerRun(1);
+  const auto b = trackerRun(1);
+  const auto c2 = trackerRun(2);
+  cv::setNumThreads(before);
+  ASSERT_FALSE(a.empty());
+  EXPECT_EQ(a, b);
+  EXPECT_EQ(a, c2);
+}
+
+TEST(SfmTracker, TooFewFeaturesGiveAFlaggedResultNotAWildValue) {
+  Config c = defaultConfig();
+  auto tracker = SfmTracker::create(c);
+  ASSERT_TRUE(tracker.has_value());
+  // A fog-grey frame with a handful of corners.
+  cv::Mat flat(1024, 1280, CV_16U, cv::Scalar(400));
+  for (int i = 0; i < 5; ++i)
+    cv::rectangle(flat, cv::Rect(200 + 150 * i, 500, 20, 20), cv::Scalar(900), cv::FILLED);
+  SfmFrame in;
+  in.mount = c.track.model.mount;
+  in.motion_valid = true;
+  for (int frame = 0; frame < 5; ++frame) {
+    in.frame = frame;
+    in.t_ns = frame * 16'666'667;
+    in.s_m = 0.5 * frame;
+    const SfmResult& r = tracker->process(in, flat);
+    EXPECT_FALSE(r.valid);
+    EXPECT_LT(r.features, c.sfm.min_matches);
+    if (frame > 0) {
+      EXPECT_EQ(r.status, "too few features");
+    }
+    EXPECT_EQ(r.yaw_rad, 0.0);
+    EXPECT_EQ(r.yaw_rate_rps, 0.0);
+    EXPECT_EQ(r.var_yaw, 0.0);
+    EXPECT_TRUE(r.rotation_cov.allFinite());
+  }
+  EXPECT_EQ(tracker->counters().valid, 0);
+  // And an image of the wrong kind of noise (no texture at all, 8-bit) as well.
+  cv::Mat black(1024, 1280, CV_8U, cv::Scalar(0));
+  in.frame = 5;
+  in.t_ns = 5 * 16'666'667;
+  in.s_m = 2.5;
+  EXPECT_FALSE(tracker->process(in, black).valid);
+}
+
+TEST(SfmConfig, BadValuesAreRejectedWithFileLineAndKey) {
+  const std::string minimal = R"(cameras:
+  track:
+    width: 1280
+    height: 1024
+    bit_depth: 10
+    K: [1400, 0, 640, 0, 1400, 512, 0, 0, 1]
+    mount:
+      height_m: 2.6
+      pitch_rad: 0.35
+)";
+  auto errorOf = [&](const std::string& sfm) {
+    auto r = parseConfig(minimal + "sfm:\n" + sfm, "test.yaml");
+    return r ? std::string("accepted") : r.error().message;
+  };
+  EXPECT_EQ(errorOf("  knn: 0\n"), "test.yaml:11: sfm.knn: must be in [1, 20], got 0");
+  EXPECT_EQ(errorOf("  epipole_tolerance_px: 0\n"),
+            "test.yaml:11: sfm.epipole_tolerance_px: must be in [0.01, 50], got 0");
+  EXPECT_EQ(
+      errorOf("  epipole_tolerance_px: 2\n  coarse_tolerance_px: 1\n"),
+      "test.yaml:12: sfm.coarse_tolerance_px: must be >= sfm.epipole_tolerance_px (2), got 1");
+  EXPECT_EQ(errorOf("  max_features: 100\n  min_matches: 300\n"),
+            "test.yaml:12: sfm.min_matches: must be <= sfm.max_features (100), got 300");
+  EXPECT_EQ(errorOf("  max_features: 20\n"),
+            "test.yaml:11: sfm.max_features: must be at least one per grid cell (8 x 8), got 20");
+  EXPECT_EQ(errorOf("  keyframe_min_fraction: 1.5\n"),
+            "test.yaml:11: sfm.keyframe_min_fraction: must be in [0, 1], got 1.5");
+  EXPECT_EQ(errorOf("  fast_threshold: -3\n"),
+            "test.yaml:11: sfm.fast_threshold: must be in [1, 200], got -3");
+  EXPECT_EQ(errorOf("  min_baseline_m: nope\n"),
+            "test.yaml:11: sfm.min_baseline_m: expected a number, got 'nope'");
+  EXPECT_EQ(errorOf("  gn_iterations: 3\n"), "accepted");
+  // A budget smaller than the grid is refused by the module itself.
+  Config c = defaultConfig();
+  c.sfm.max_features = 10;
+  auto t = SfmTracker::create(c);
+  ASSERT_FALSE(t.has_value());
+  EXPECT_NE(t.error().message.find("sfm.max_features"), std::string::npos);
+}
