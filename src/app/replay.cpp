@@ -221,7 +221,8 @@ std::string replayCsvHeader() {
          "pitch_rad,height_m,lateral_m,curvature_1pm,rail_rms_px,rail_points,"
          "mouse_s_m,mouse_v_mps,mouse_valid,a_mps2,cov_sv,s_lower_m,s_upper_m,v_lower_mps,"
          "v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,"
-         "var_yaw_rate";
+         "var_yaw_rate,sfm_status,sfm_keyframe,sfm_features,sfm_kept,sfm_rejected,sfm_yaw_rad,"
+         "sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px";
 }
 
 std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
@@ -245,6 +246,15 @@ std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
                      f.chainage_absolute ? 1 : 0, static_cast<int>(r.direction),
                      static_cast<int>(r.state), r.degraded_reasons, f.motion_start ? 1 : 0,
                      formatNumber(f.scale_error), formatNumber(f.var_yaw_rate));
+  // The SfM module alone: its rotation since its keyframe and the mean rates over that time
+  // (NaN when it gave none this frame).
+  const sfm::SfmResult& m = out.sfm;
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  auto value = [&m, nan](double v) { return formatNumber(m.valid ? v : nan); };
+  row +=
+      fmt::format(",{},{},{},{},{},{},{},{},{},{},{}", csvField(m.status), m.keyframe, m.features,
+                  m.kept, m.rejected, value(m.yaw_rad), value(m.var_yaw), value(m.yaw_rate_rps),
+                  value(m.pitch_rate_rps), value(m.roll_rate_rps), value(m.rms_px));
   return row;
 }
 

@@ -83,6 +83,7 @@ void NavigationFusion::initialise(const CorrelatorObservation& obs) {
   P(kShiftBias, kShiftBias) = params_.shift_bias_sigma * params_.shift_bias_sigma;
   filter_.reset(obs.t_ns, x, P);
   clone_frame_ = obs.keyframe;
+  heading_clone_ = obs.rotation_keyframe_next;
   initialised_ = true;
 }
 
@@ -118,6 +119,7 @@ FusedEstimate NavigationFusion::process(const CorrelatorObservation& obs) {
   step.obs = obs;
   step.before = filter_;
   step.clone_frame_before = clone_frame_;
+  step.heading_clone_before = heading_clone_;
   step.fix_count = 0;
   step.zupt = ZuptUse::none;
   runStep(step, true);
@@ -151,6 +153,7 @@ void NavigationFusion::confirmStandstill(std::int64_t current) {
   t->zupt = ZuptUse::decide;
   filter_ = t->before;
   clone_frame_ = t->clone_frame_before;
+  heading_clone_ = t->heading_clone_before;
   runStep(*t, false);
   rerunAfter(target, current);
 }
@@ -160,6 +163,7 @@ void NavigationFusion::rerunAfter(std::int64_t first, std::int64_t current) {
     Step* later = stepAt(j);
     later->before = filter_;
     later->clone_frame_before = clone_frame_;
+    later->heading_clone_before = heading_clone_;
     runStep(*later, false);
   }
 }
@@ -256,9 +260,44 @@ void NavigationFusion::runStep(Step& step, bool first) {
     if (first) ++(r.accepted ? counters_.curvature_accepted : counters_.curvature_rejected);
   }
 
+  // The SfM module's yaw since its keyframe: heading - heading at the keyframe (a clone), so
+  // that rotations measured against one keyframe are not counted as independent.
+  if (obs.has_rotation && obs.rotation_keyframe == heading_clone_ && obs.var_yaw > 0.0 &&
+      std::isfinite(obs.yaw_since_keyframe_rad)) {
+    MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
+    H(0, kHeading) = 1.0;
+    H(0, kKeyframeHeading) = -1.0;
+    const Eigen::Matrix<double, 1, 1> y(obs.yaw_since_keyframe_rad -
+                                        (filter_.x()(kHeading) - filter_.x()(kKeyframeHeading)));
+    const Eigen::Matrix<double, 1, 1> R(obs.var_yaw);
+    const UpdateResult r = filter_.update<1>(H, y, R, gate1_, true);
+    if (first) {
+      sfm_missing_run_ = 0;
+      if (r.accepted) {
+        ++counters_.sfm_accepted;
+        sfm_rejected_run_ = 0;
+      } else {
+        ++counters_.sfm_rejected;
+        ++sfm_rejected_run_;
+      }
+    }
+  } else if (first) {
+    if (obs.has_rotation) ++counters_.sfm_keyframe_unknown;
+    if (obs.rotation_expected) {
+      ++counters_.sfm_missing;
+      ++sfm_missing_run_;
+    } else {
+      sfm_missing_run_ = 0;
+    }
+  }
+
   if (obs.keyframe >= 0 && obs.keyframe != clone_frame_) {
     filter_.cloneKeyframe(params_.shift_bias_sigma * params_.shift_bias_sigma);
     clone_frame_ = obs.keyframe;
+  }
+  if (obs.rotation_keyframe_next >= 0 && obs.rotation_keyframe_next != heading_clone_) {
+    filter_.cloneHeading();
+    heading_clone_ = obs.rotation_keyframe_next;
   }
 }
 
@@ -374,6 +413,7 @@ void NavigationFusion::applyDueFixes(std::int64_t current) {
     ++step->fix_count;
     filter_ = step->before;
     clone_frame_ = step->clone_frame_before;
+    heading_clone_ = step->heading_clone_before;
     for (int k = 0; k < pos; ++k) {
       filter_.predict(step->fixes[static_cast<std::size_t>(k)].fix.t_ns, noise_);
       applyFix(step->fixes[static_cast<std::size_t>(k)], false);
@@ -442,6 +482,8 @@ FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
   e.correlator_missing = shift_missing_run_ >= n;
   e.correlator_rejected = shift_rejected_run_ >= n;
   e.fix_rejected = fix_rejected_run_ > 0;
+  e.sfm_missing = sfm_missing_run_ >= n;
+  e.sfm_rejected = sfm_rejected_run_ >= n;
   e.dead_reckoning_too_long =
       last_shift_t_ns_ < 0 ||
       static_cast<double>(obs.t_ns - last_shift_t_ns_) * 1e-9 > params_.max_dead_reckoning_s;

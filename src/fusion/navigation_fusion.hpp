@@ -33,6 +33,14 @@ struct CorrelatorObservation {
   bool has_curvature = false;  // the track's curvature ahead, from the rails
   double curvature_1pm = 0.0;
   double curvature_var = 0.0;
+  // The SfM module (src/sfm) on the same frame: the vehicle's yaw since its keyframe
+  // `rotation_keyframe` (frame number), and the keyframe it uses after this frame.
+  bool rotation_expected = false;  // the SfM runs and this frame should have given a rotation
+  bool has_rotation = false;
+  double yaw_since_keyframe_rad = 0.0;
+  double var_yaw = 0.0;  // rad^2
+  std::int64_t rotation_keyframe = -1;
+  std::int64_t rotation_keyframe_next = -1;
 };
 
 // An absolute position from a surveyed tag, at the tag camera's capture time.
@@ -68,6 +76,8 @@ struct FusedEstimate {
   bool fix_rejected = false;
   bool bounds_too_wide = false;
   bool dead_reckoning_too_long = false;
+  bool sfm_missing = false;         // expected SfM rotations missing for degraded_after_frames
+  bool sfm_rejected = false;        // or rejected by the gate for as long
   std::int64_t last_fix_t_ns = -1;  // capture time of the last accepted fix, -1: none
 };
 
@@ -83,9 +93,12 @@ struct FusionCounters {
   std::int64_t fixes_dropped = 0;     // older than the history, or the queue was full
   std::int64_t keyframe_unknown = 0;  // shift against a keyframe the filter did not clone
   std::int64_t time_not_increasing = 0;
+  std::int64_t sfm_accepted = 0, sfm_rejected = 0, sfm_missing = 0;
+  std::int64_t sfm_keyframe_unknown = 0;  // rotation against a keyframe the filter did not clone
 
   std::int64_t rejections() const {
-    return shifts_rejected + standstill_rejected + curvature_rejected + fixes_rejected;
+    return shifts_rejected + standstill_rejected + curvature_rejected + fixes_rejected +
+           sfm_rejected;
   }
 };
 
@@ -116,6 +129,7 @@ class NavigationFusion {
     CorrelatorObservation obs;
     TrainMotionFilter before;  // the filter before this step
     std::int64_t clone_frame_before = -1;
+    std::int64_t heading_clone_before = -1;
     std::array<AppliedFix, kFixesPerStep> fixes{};
     int fix_count = 0;
     ZuptUse zupt = ZuptUse::none;
@@ -144,12 +158,14 @@ class NavigationFusion {
   double bound_z_ = 0.0;              // normal quantile of the two-sided confidence
   TrainMotionFilter filter_;
   std::int64_t clone_frame_ = -1;
+  std::int64_t heading_clone_ = -1;  // the SfM keyframe whose heading kKeyframeHeading holds
   bool initialised_ = false;
   std::int64_t step_count_ = 0;
   std::vector<Step> history_;        // ring, fixed size
   std::vector<PendingFix> pending_;  // capacity fixed at create()
   // Health, from first-time decisions only.
   int shift_missing_run_ = 0, shift_rejected_run_ = 0, shift_accepted_run_ = 0;
+  int sfm_missing_run_ = 0, sfm_rejected_run_ = 0;
   bool lost_ = true;  // no valid output until enough consecutive shifts were accepted
   bool recovering_ = false;
   // Covariance matching of the correlator's shifts: its own variance is a lower bound (pixel

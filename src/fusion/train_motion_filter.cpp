@@ -97,6 +97,13 @@ void TrainMotionFilter::cloneKeyframe(double bias_var) {
   P_(kShiftBias, kShiftBias) = bias_var;
 }
 
+void TrainMotionFilter::cloneHeading() {
+  x_(kKeyframeHeading) = x_(kHeading);
+  P_.row(kKeyframeHeading) = P_.row(kHeading);
+  P_.col(kKeyframeHeading) = P_.col(kHeading);
+  P_(kKeyframeHeading, kKeyframeHeading) = P_(kHeading, kHeading);
+}
+
 void TrainMotionFilter::initialiseChainageOffset(double fix_s_m, double fix_var) {
   x_(kChainageOffset) = fix_s_m - x_(kS);
   for (int j = 0; j < kStateSize; ++j) {

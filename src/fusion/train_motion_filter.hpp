@@ -9,16 +9,18 @@
 namespace trainmouse::fusion {
 
 enum StateIndex : int {
-  kS = 0,           // along-track position since the start of the run, m
-  kV,               // speed, m/s, forward positive
-  kA,               // acceleration, m/s^2
-  kHeading,         // planar heading relative to the start of the run, rad
-  kYawRate,         // rad/s
-  kScale,           // relative error of the correlator's distance scale: it reads (1 + k) * true
-  kKeyframeS,       // s at the capture of the correlator's keyframe (a clone of kS)
-  kChainageOffset,  // absolute route chainage - s, once tag fixes gave it
-  kShiftBias,       // error common to every shift against the current keyframe (sub-pixel
-                    // bias, the keyframe's own pose): it does not average out over its frames
+  kS = 0,            // along-track position since the start of the run, m
+  kV,                // speed, m/s, forward positive
+  kA,                // acceleration, m/s^2
+  kHeading,          // planar heading relative to the start of the run, rad
+  kYawRate,          // rad/s
+  kScale,            // relative error of the correlator's distance scale: it reads (1 + k) * true
+  kKeyframeS,        // s at the capture of the correlator's keyframe (a clone of kS)
+  kChainageOffset,   // absolute route chainage - s, once tag fixes gave it
+  kShiftBias,        // error common to every shift against the current keyframe (sub-pixel
+                     // bias, the keyframe's own pose): it does not average out over its frames
+  kKeyframeHeading,  // heading at the capture of the SfM module's keyframe (a clone of
+                     // kHeading): its rotations are measured against it
   kStateSize
 };
 
@@ -57,6 +59,8 @@ class TrainMotionFilter {
   // The correlator's new keyframe is the current position: copy kS, with its correlations;
   // the new keyframe's shift bias starts afresh with variance bias_var.
   void cloneKeyframe(double bias_var);
+  // The SfM module's new keyframe is the current heading: copy kHeading, with its correlations.
+  void cloneHeading();
   // Starts the chainage offset from one fix: c = z - s, so that s + c carries exactly the fix's
   // variance and every correlation of s.
   void initialiseChainageOffset(double fix_s_m, double fix_var);

@@ -8,4 +8,4 @@ add_library(trainmouse_pipeline
 )
 target_include_directories(trainmouse_pipeline PUBLIC ${PROJECT_SOURCE_DIR}/src)
 target_link_libraries(trainmouse_pipeline
-  PUBLIC trainmouse_core trainmouse_mouse trainmouse_fusion trainmouse_output Threads::Threads)
+  PUBLIC trainmouse_core trainmouse_mouse trainmouse_sfm trainmouse_fusion trainmouse_output Threads::Threads)

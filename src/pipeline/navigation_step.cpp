@@ -25,29 +25,72 @@ fusion::CorrelatorObservation correlatorObservation(const mouse::OdometryEstimat
   return o;
 }
 
+void addRotation(fusion::CorrelatorObservation& o, const sfm::SfmResult& r) {
+  o.rotation_expected = r.measurable;
+  o.has_rotation = r.valid && std::isfinite(r.yaw_rad) && r.var_yaw > 0.0;
+  if (o.has_rotation) {
+    o.yaw_since_keyframe_rad = r.yaw_rad;
+    o.var_yaw = r.var_yaw;
+  }
+  o.rotation_keyframe = r.keyframe;
+  o.rotation_keyframe_next = r.next_keyframe;
+}
+
 Expected<NavigationStep> NavigationStep::create(const Config& config) {
   auto odometer = mouse::TrackOdometer::create(config);
   if (!odometer) return std::unexpected(odometer.error());
+  std::optional<sfm::SfmTracker> tracker;
+  if (config.sfm.enabled) {
+    auto t = sfm::SfmTracker::create(config);
+    if (!t) return std::unexpected(t.error());
+    tracker.emplace(std::move(*t));
+  }
   auto fusion = fusion::NavigationFusion::create(config.fusion);
   if (!fusion) return std::unexpected(fusion.error());
-  return NavigationStep(std::move(*odometer), std::move(*fusion));
+  return NavigationStep(std::move(*odometer), std::move(tracker), std::move(*fusion),
+                        config.track.model.mount);
 }
 
-NavigationStep::NavigationStep(mouse::TrackOdometer odometer, fusion::NavigationFusion fusion)
-    : odometer_(std::move(odometer)), fusion_(std::move(fusion)) {}
+NavigationStep::NavigationStep(mouse::TrackOdometer odometer, std::optional<sfm::SfmTracker> sfm,
+                               fusion::NavigationFusion fusion, const Mount& nominal_mount)
+    : odometer_(std::move(odometer)),
+      sfm_(std::move(sfm)),
+      fusion_(std::move(fusion)),
+      nominal_mount_(nominal_mount) {
+  out_.sfm.status = sfm_ ? "none" : "disabled";
+}
 
 const NavigationStep::Output& NavigationStep::process(std::int64_t frame, std::int64_t t_ns,
                                                       const cv::Mat& image,
                                                       const LoopHealth& health) {
   bool dropped_now = false;
+  const bool started_before = started_;
   if (started_ && frame > last_frame_ + 1) {
     frame_drops_ += static_cast<std::uint32_t>(frame - last_frame_ - 1);
     dropped_now = true;
   }
   started_ = true;
   last_frame_ = frame;
+  // The fusion's yaw rate of the last frame predicts this frame's turn (none before the first).
+  const double predicted_yaw_rate = started_before ? out_.fused.yaw_rate_rps : 0.0;
   out_.odometry = odometer_.process(frame, t_ns, image);
-  out_.fused = fusion_.process(correlatorObservation(out_.odometry));
+  fusion::CorrelatorObservation obs = correlatorObservation(out_.odometry);
+  if (sfm_) {
+    // The SfM runs after the correlator: its travel and the camera's pose over the rails
+    // predict the epipole and the rotation.
+    const mouse::OdometryEstimate& e = out_.odometry;
+    sfm::SfmFrame in;
+    in.frame = frame;
+    in.t_ns = t_ns;
+    in.motion_valid = e.valid && std::isfinite(e.s_m);
+    in.s_m = e.s_m;
+    in.yaw_rate_rps = predicted_yaw_rate;
+    in.mount = e.pose.valid ? e.pose.mount : nominal_mount_;
+    in.sigma_z = e.sigma_z;
+    out_.sfm = sfm_->process(in, image);
+    addRotation(obs, out_.sfm);
+  }
+  out_.fused = fusion_.process(obs);
   out_.report = makeReport(out_.fused, health, dropped_now);
   out_.frames = encoder_.encode(out_.report);
   return out_;
@@ -89,6 +132,8 @@ NavigationReport NavigationStep::makeReport(const fusion::FusedEstimate& f,
   if (f.correlator_missing || f.dead_reckoning_too_long) reasons |= degraded_correlator_missing;
   if (f.correlator_rejected) reasons |= degraded_correlator_rejected;
   if (f.fix_rejected) reasons |= degraded_tag_fix_rejected;
+  if (f.sfm_missing) reasons |= degraded_sfm_missing;
+  if (f.sfm_rejected) reasons |= degraded_sfm_rejected;
   if (!f.chainage_absolute) reasons |= degraded_no_absolute_fix;
   if (f.bounds_too_wide) reasons |= degraded_bounds_too_wide;
   if (dropped_now) reasons |= degraded_camera_drops;

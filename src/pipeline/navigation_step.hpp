@@ -5,6 +5,7 @@
 // does not allocate.
 #include <cstdint>
 #include <opencv2/core.hpp>
+#include <optional>
 
 #include "core/config.hpp"
 #include "core/error.hpp"
@@ -12,6 +13,7 @@
 #include "mouse/track_odometer.hpp"
 #include "output/can_codec.hpp"
 #include "output/navigation_report.hpp"
+#include "sfm/sfm_tracker.hpp"
 
 namespace trainmouse::pipeline {
 
@@ -30,6 +32,8 @@ struct LoopHealth {
 };
 
 fusion::CorrelatorObservation correlatorObservation(const mouse::OdometryEstimate& e);
+// The SfM module's rotation of this frame into the fusion's observation.
+void addRotation(fusion::CorrelatorObservation& o, const sfm::SfmResult& r);
 
 class NavigationStep {
  public:
@@ -37,6 +41,7 @@ class NavigationStep {
 
   struct Output {
     mouse::OdometryEstimate odometry;
+    sfm::SfmResult sfm;  // status "disabled" when sfm.enabled is false
     fusion::FusedEstimate fused;
     NavigationReport report;
     CanFrames frames;  // the report as CAN frames, E2E-protected
@@ -52,15 +57,20 @@ class NavigationStep {
 
   const mouse::TrackOdometer& odometer() const { return odometer_; }
   const fusion::NavigationFusion& fusion() const { return fusion_; }
+  // The SfM module; nullptr when sfm.enabled is false.
+  const sfm::SfmTracker* sfm() const { return sfm_ ? &*sfm_ : nullptr; }
   std::uint32_t frameDrops() const { return frame_drops_; }
 
  private:
-  NavigationStep(mouse::TrackOdometer odometer, fusion::NavigationFusion fusion);
+  NavigationStep(mouse::TrackOdometer odometer, std::optional<sfm::SfmTracker> sfm,
+                 fusion::NavigationFusion fusion, const Mount& nominal_mount);
   NavigationReport makeReport(const fusion::FusedEstimate& f, const LoopHealth& health,
                               bool dropped_now);
 
   mouse::TrackOdometer odometer_;
+  std::optional<sfm::SfmTracker> sfm_;
   fusion::NavigationFusion fusion_;
+  Mount nominal_mount_;
   CanEncoder encoder_;
   Output out_;
   bool started_ = false;

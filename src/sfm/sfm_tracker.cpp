@@ -104,6 +104,7 @@ const SfmResult& SfmTracker::process(const SfmFrame& in, const cv::Mat& image) {
     out_.status = "short baseline";
     ++counters_.short_baseline;
   } else {
+    out_.measurable = true;
     prediction_ = predict(in);
     const MotionEstimate& e =
         estimator_.estimate(kf_set_, kf_gray_, cur_set_, cur_gray_, prediction_);

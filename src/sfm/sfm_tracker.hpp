@@ -40,6 +40,9 @@ struct SfmResult {
   std::int64_t frame = 0;
   std::int64_t t_ns = 0;
   bool valid = false;
+  // This frame should have given an estimate: not the first keyframe, not too short a travel
+  // since the keyframe (at rest), and the correlator's travel was known.
+  bool measurable = false;
   std::string_view status = "none";
   std::int64_t keyframe = -1;  // the frame this estimate is measured against
   std::int64_t keyframe_t_ns = 0;

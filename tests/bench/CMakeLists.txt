@@ -19,3 +19,10 @@ target_link_libraries(bench_ring PRIVATE trainmouse_core benchmark::benchmark)
 add_executable(bench_tags bench_tags.cpp)
 target_link_libraries(bench_tags PRIVATE trainmouse_tags trainmouse_sim)
 target_compile_definitions(bench_tags PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# The SfM module through the navigation step on rendered scenarios (yaw rate, heading, 3-sigma
+# consistency, time per frame) beside the OpenCV findEssentialMat (RANSAC) + recoverPose
+# baseline on the same features, and the repeatability of both over ten runs.
+add_executable(bench_sfm bench_sfm.cpp)
+target_link_libraries(bench_sfm PRIVATE trainmouse_pipeline trainmouse_sfm trainmouse_sim)
+target_compile_definitions(bench_sfm PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

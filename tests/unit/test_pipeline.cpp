@@ -397,9 +397,14 @@ TEST(NavigationLoop, SteadyStateAllocatesNothingOver1000Iterations) {
   EXPECT_EQ(counter.counted(), 0u) << "allocations on the loop thread in 1000 iterations";
   EXPECT_EQ(outputs.size(), 1400u);
   // And it did navigate: valid for most of the frames, and it sent every cycle.
-  std::size_t valid = 0;
-  for (const auto& o : outputs) valid += o.report.valid ? 1 : 0;
+  std::size_t valid = 0, sfm_valid = 0;
+  for (const auto& o : outputs) {
+    valid += o.report.valid ? 1 : 0;
+    sfm_valid += o.sfm.valid ? 1 : 0;
+  }
   EXPECT_GT(valid, outputs.size() / 2);
+  // The SfM module ran on the counted frames too (the default config enables it).
+  EXPECT_GT(sfm_valid, outputs.size() / 2);
   // Every cycle handed its frames over; the listener thread of this test may fall behind a
   // loop that runs as fast as it can on a loaded machine, and then frames are dropped and
   // counted (never lost silently).

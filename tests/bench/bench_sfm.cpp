@@ -1,0 +1,416 @@
+// The SfM module on rendered scenarios, through the daemon's own navigation step (correlator,
+// SfM, fusion), against the ground truth; and, side by side on the same features, the usual
+// baseline: nearest-descriptor matches with a ratio test, cv::findEssentialMat (RANSAC) and
+// cv::recoverPose. Prints tables:
+//   1. per scenario: yaw-rate rms error (fused with SfM, fused without it, SfM alone, baseline),
+//      heading error at the end, 3-sigma consistency, kept/rejected matches, time per frame;
+//   2. repeatability: stored keyframe pairs estimated ten times each (threads 1 and 2 in turn),
+//      how many pairs gave differing results, for the SfM module and for the baseline.
+//
+//   bench_sfm [--scenarios=curve-r800,passing-train] [--seconds=N] [--config=FILE]
+//
+// The baseline lives here only, never in the product (DESIGN.md).
+#include <fmt/format.h>
+
+#include <Eigen/Geometry>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/core/eigen.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "camera/sim/scenario.hpp"
+#include "camera/sim/simulator.hpp"
+#include "core/config.hpp"
+#include "core/geometry.hpp"
+#include "core/logging.hpp"
+#include "pipeline/navigation_step.hpp"
+#include "sfm/features.hpp"
+#include "sfm/motion_estimator.hpp"
+
+using namespace trainmouse;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double seconds(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+double median(std::vector<double> v) {
+  if (v.empty()) return std::nan("");
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return std::nan("");
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1,
+                    static_cast<std::size_t>(p / 100.0 * static_cast<double>(v.size())))];
+}
+
+struct Rms {
+  double sum2 = 0.0;
+  std::size_t n = 0;
+  void add(double e) {
+    if (!std::isfinite(e)) return;
+    sum2 += e * e;
+    ++n;
+  }
+  double value() const { return n ? std::sqrt(sum2 / static_cast<double>(n)) : std::nan(""); }
+};
+
+struct Consistency {
+  std::size_t inside = 0, n = 0;
+  void add(double err, double sigma) {
+    if (!std::isfinite(err) || !(sigma > 0.0)) return;
+    ++n;
+    inside += std::abs(err) <= 3.0 * sigma ? 1 : 0;
+  }
+  double percent() const {
+    return n ? 100.0 * static_cast<double>(inside) / static_cast<double>(n) : std::nan("");
+  }
+};
+
+// The baseline on one keyframe pair: ratio-test matches, essential matrix by RANSAC, pose.
+struct BaselineResult {
+  bool ok = false;
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
+  int inliers = 0;
+};
+
+BaselineResult baseline(const sfm::FeatureSet& kf, const sfm::FeatureSet& cur,
+                        const CameraModel& cam, double window_px) {
+  std::vector<cv::Point2f> a, b;
+  for (std::size_t i = 0; i < kf.size(); ++i) {
+    int best = 257, second = 257, best_j = -1;
+    for (std::size_t j = 0; j < cur.size(); ++j) {
+      const double dx = cur.points[j].x - kf.points[i].x, dy = cur.points[j].y - kf.points[i].y;
+      if (dx * dx + dy * dy > window_px * window_px) continue;
+      const int d = sfm::hammingDistance(kf.descriptors[i], cur.descriptors[j]);
+      if (d < best) {
+        second = best;
+        best = d;
+        best_j = static_cast<int>(j);
+      } else if (d < second) {
+        second = d;
+      }
+    }
+    if (best_j < 0 || best > 80 || best >= 0.8 * second) continue;
+    // Undistorted pixels: the baseline gets the same calibration as the module.
+    const Eigen::Vector2d p = kf.normalised[i],
+                          q = cur.normalised[static_cast<std::size_t>(best_j)];
+    a.emplace_back(static_cast<float>(cam.fx() * p.x() + cam.cx()),
+                   static_cast<float>(cam.fy() * p.y() + cam.cy()));
+    b.emplace_back(static_cast<float>(cam.fx() * q.x() + cam.cx()),
+                   static_cast<float>(cam.fy() * q.y() + cam.cy()));
+  }
+  BaselineResult r;
+  if (a.size() < 8) return r;
+  const cv::Matx33d K(cam.fx(), 0, cam.cx(), 0, cam.fy(), cam.cy(), 0, 0, 1);
+  cv::Mat mask;
+  const cv::Mat E = cv::findEssentialMat(a, b, K, cv::RANSAC, 0.999, 1.0, mask);
+  if (E.rows != 3 || E.cols != 3) return r;
+  cv::Mat Rm, t;
+  r.inliers = cv::recoverPose(E, a, b, K, Rm, t, mask);
+  cv::cv2eigen(Rm, r.R);
+  r.ok = r.inliers >= 8;
+  return r;
+}
+
+double yawOf(const Eigen::Matrix3d& R_cam, const Eigen::Matrix3d& C) {
+  const Eigen::Matrix3d B = C * R_cam.transpose() * C.transpose();
+  return std::atan2(B(1, 0), B(0, 0));
+}
+
+struct StoredPair {
+  sfm::FeatureSet kf, cur;
+  cv::Mat kf_gray, cur_gray;
+  sfm::MotionPrediction prediction;
+};
+
+struct Row {
+  std::string scenario;
+  std::size_t frames = 0;
+  double distance_m = 0.0;
+  Rms fused_rate, fused_rate_nosfm, sfm_rate, base_rate;
+  double heading_err = std::nan(""), heading_err_nosfm = std::nan("");
+  double sfm_heading_err = std::nan("");  // SfM alone, chained over its keyframes
+  Consistency sfm_3s, fused_3s, base_3s_unused;
+  std::size_t sfm_valid = 0, sfm_measurable = 0, base_ok = 0, base_tried = 0;
+  std::size_t gated_out = 0;
+  double kept = 0.0, rejected = 0.0;
+  std::vector<double> time_ms, time_feat_ms, base_time_ms;
+  double render_s = 0.0;
+  std::vector<StoredPair> pairs;
+  int repeat_differ_sfm = 0, repeat_differ_base = 0, repeat_pairs = 0;
+};
+
+std::optional<Row> run(const Config& config, const std::string& name, std::optional<double> secs) {
+  auto scenario = sim::builtinScenario(name);
+  if (!scenario) {
+    fmt::print("{}: {}\n", name, scenario.error().message);
+    return std::nullopt;
+  }
+  if (secs) {
+    sim::ScenarioOverrides o;
+    o.duration_s = *secs;
+    if (auto r = sim::applyOverrides(*scenario, o, config.track.rate_hz); !r) {
+      fmt::print("{}: {}\n", name, r.error().message);
+      return std::nullopt;
+    }
+  }
+  auto sim = sim::TrackSimulation::create(config, *scenario, sim::TrackSimulationOptions{});
+  if (!sim) {
+    fmt::print("{}: {}\n", name, sim.error().message);
+    return std::nullopt;
+  }
+  auto with = pipeline::NavigationStep::create(config);
+  Config no_sfm_cfg = config;
+  no_sfm_cfg.sfm.enabled = false;
+  auto without = pipeline::NavigationStep::create(no_sfm_cfg);
+  if (!with || !without) {
+    fmt::print("{}: NavigationStep::create failed\n", name);
+    return std::nullopt;
+  }
+  const CameraModel& cam = config.track.model;
+  const Eigen::Matrix3d C = cameraToVehicle(cam.mount);
+  Row row;
+  row.scenario = name;
+  cv::Mat image;
+  std::optional<double> heading0;
+  double s0 = 0.0;
+  sfm::FeatureSet kf_copy;
+  cv::Mat kf_gray_copy;
+  bool have_kf = false;
+  // The SfM alone, chained: the heading at each of its keyframes plus the rotation since.
+  double sfm_chain = 0.0, sfm_chain_at_kf = 0.0;
+  double last_truth_heading = 0.0;
+  const std::int64_t first = (*sim)->firstFrame(), slots = (*sim)->frameSlots();
+  const std::int64_t store_every = std::max<std::int64_t>(1, (slots - first) / 30);
+  std::vector<std::pair<std::int64_t, double>> truth_heading_at;  // frame -> truth heading
+  for (std::int64_t k = first; k < slots; ++k) {
+    if ((*sim)->dropped(k)) continue;
+    auto tick = Clock::now();
+    (*sim)->render(k, image);
+    row.render_s += seconds(tick);
+    const GroundTruthRow gt = (*sim)->groundTruth(k);
+    if (!heading0) {
+      heading0 = gt.heading_rad;
+      s0 = gt.s_m;
+    }
+    const double truth_heading = gt.heading_rad - *heading0;
+    truth_heading_at.emplace_back(k, truth_heading);
+    cv::setNumThreads(1);
+    const auto& o = with->process(k, gt.t_ns, image);
+    const auto& n = without->process(k, gt.t_ns, image);
+    ++row.frames;
+    row.distance_m = gt.s_m - s0;
+    const sfm::SfmResult& r = o.sfm;
+    if (o.fused.valid) {
+      row.fused_rate.add(o.fused.yaw_rate_rps - gt.yaw_rate_rps);
+      row.fused_3s.add(o.fused.yaw_rate_rps - gt.yaw_rate_rps, std::sqrt(o.fused.var_yaw_rate));
+    }
+    if (n.fused.valid) row.fused_rate_nosfm.add(n.fused.yaw_rate_rps - gt.yaw_rate_rps);
+    row.heading_err = o.fused.heading_rad - truth_heading;
+    row.heading_err_nosfm = n.fused.heading_rad - truth_heading;
+    last_truth_heading = truth_heading;
+    // Truth at the keyframe the estimate is measured against.
+    double truth_kf = std::nan("");
+    for (auto it = truth_heading_at.rbegin(); it != truth_heading_at.rend(); ++it)
+      if (it->first == r.keyframe) {
+        truth_kf = it->second;
+        break;
+      }
+    const double span = static_cast<double>(r.t_ns - r.keyframe_t_ns) * 1e-9;
+    if (r.measurable) ++row.sfm_measurable;
+    if (r.valid && span > 0.0) {
+      ++row.sfm_valid;
+      row.kept += r.kept;
+      row.rejected += r.rejected;
+      const double err = r.yaw_rad - (truth_heading - truth_kf);
+      row.sfm_rate.add(err / span);
+      row.sfm_3s.add(err, std::sqrt(r.var_yaw));
+      sfm_chain = sfm_chain_at_kf + r.yaw_rad;
+    }
+    if (r.measurable) {
+      row.time_ms.push_back(static_cast<double>(r.time_total_ns) * 1e-6);
+      row.time_feat_ms.push_back(static_cast<double>(r.time_features_ns) * 1e-6);
+    }
+    // The baseline on the same pair of feature sets.
+    const sfm::SfmTracker* tr = with->sfm();
+    const sfm::FeatureSet& cur =
+        r.keyframe_switched ? tr->keyframeFeatures() : tr->currentFeatures();
+    if (have_kf && r.measurable && span > 0.0) {
+      ++row.base_tried;
+      tick = Clock::now();
+      const BaselineResult b = baseline(kf_copy, cur, cam, config.sfm.max_flow_px);
+      row.base_time_ms.push_back(seconds(tick) * 1e3);
+      if (b.ok) {
+        ++row.base_ok;
+        row.base_rate.add((yawOf(b.R, C) - (truth_heading - truth_kf)) / span);
+      }
+      if (k % store_every == 0 && row.pairs.size() < 30) {
+        StoredPair p;
+        p.kf = kf_copy;
+        p.cur = cur;
+        p.kf_gray = kf_gray_copy.clone();
+        p.prediction = tr->prediction();
+        row.pairs.push_back(std::move(p));
+        row.pairs.back().cur_gray = cv::Mat();  // filled below from this frame's gray
+      }
+    }
+    if (r.keyframe_switched) {
+      kf_copy = tr->keyframeFeatures();
+      have_kf = true;
+      sfm_chain_at_kf = sfm_chain;
+    }
+    // Grey images for the stored pairs: the module's 8-bit conversion of the frame.
+    if (!row.pairs.empty() && row.pairs.back().cur_gray.empty()) {
+      cv::Mat g;
+      image.convertTo(g, CV_8U, 255.0 / (std::ldexp(1.0, cam.bit_depth) - 1.0));
+      row.pairs.back().cur_gray = g;
+    }
+    if (r.keyframe_switched)
+      image.convertTo(kf_gray_copy, CV_8U, 255.0 / (std::ldexp(1.0, cam.bit_depth) - 1.0));
+  }
+  row.sfm_heading_err = sfm_chain - last_truth_heading;
+  row.gated_out = static_cast<std::size_t>(with->fusion().counters().sfm_rejected);
+  return row;
+}
+
+void repeatability(Row& row, const Config& config) {
+  auto est = sfm::MotionEstimator::create(config.track.model, config.sfm);
+  if (!est) return;
+  for (StoredPair& p : row.pairs) {
+    if (p.cur_gray.empty() || p.kf_gray.empty()) continue;
+    ++row.repeat_pairs;
+    std::optional<Eigen::Matrix3d> first_sfm, first_base;
+    bool differ_sfm = false, differ_base = false;
+    for (int run = 0; run < 10; ++run) {
+      cv::setNumThreads(run % 2 == 0 ? 1 : 2);
+      const sfm::MotionEstimate& e =
+          est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, p.prediction);
+      const Eigen::Matrix3d R = e.valid ? e.R : Eigen::Matrix3d::Zero();
+      if (!first_sfm) first_sfm = R;
+      differ_sfm = differ_sfm || std::memcmp(first_sfm->data(), R.data(), sizeof(double) * 9) != 0;
+      const BaselineResult b = baseline(p.kf, p.cur, config.track.model, config.sfm.max_flow_px);
+      const Eigen::Matrix3d Rb = b.ok ? b.R : Eigen::Matrix3d::Zero();
+      if (!first_base) first_base = Rb;
+      differ_base =
+          differ_base || std::memcmp(first_base->data(), Rb.data(), sizeof(double) * 9) != 0;
+    }
+    row.repeat_differ_sfm += differ_sfm ? 1 : 0;
+    row.repeat_differ_base += differ_base ? 1 : 0;
+  }
+  cv::setNumThreads(1);
+}
+
+constexpr double kDeg = 180.0 / M_PI;
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::vector<std::string> names = {"curve-r800", "passing-train"};
+  std::optional<double> secs;
+  std::string config_path = std::string(TRAINMOUSE_SOURCE_DIR) + "/config/trainmouse.yaml";
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a.starts_with("--scenarios=")) {
+      names.clear();
+      std::string list = a.substr(12);
+      std::size_t start = 0;
+      while (start <= list.size()) {
+        const std::size_t comma = list.find(',', start);
+        names.push_back(
+            list.substr(start, comma == std::string::npos ? std::string::npos : comma - start));
+        if (comma == std::string::npos) break;
+        start = comma + 1;
+      }
+    } else if (a.starts_with("--seconds=")) {
+      secs = std::stod(a.substr(10));
+    } else if (a.starts_with("--config=")) {
+      config_path = a.substr(9);
+    } else if (a.starts_with("--benchmark")) {
+      // scripts/bench.sh passes Google Benchmark's options to every binary: not ours.
+    } else {
+      fmt::print(stderr, "usage: bench_sfm [--scenarios=A,B] [--seconds=N] [--config=FILE]\n");
+      return 2;
+    }
+  }
+  auto config = loadConfig(config_path);
+  if (!config) {
+    fmt::print(stderr, "{}\n", config.error().message);
+    return 2;
+  }
+  LoggingConfig quiet = config->logging;
+  quiet.level = "warn";
+  if (auto r = configureLogging(quiet); !r) fmt::print(stderr, "{}\n", r.error().message);
+  const auto known = sim::scenarioNames();
+  std::vector<Row> rows;
+  for (const std::string& n : names) {
+    if (std::find(known.begin(), known.end(), n) == known.end()) {
+      fmt::print("{}: not a scenario of this simulator (known: {}), skipped\n", n,
+                 fmt::join(known, ", "));
+      continue;
+    }
+    const auto t0 = Clock::now();
+    auto r = run(*config, n, secs);
+    if (!r) continue;
+    repeatability(*r, *config);
+    fmt::print("{}: {} frames, {:.0f} m, render {:.0f} s, total {:.0f} s\n", n, r->frames,
+               r->distance_m, r->render_s, seconds(t0));
+    std::fflush(stdout);
+    rows.push_back(std::move(*r));
+  }
+  fmt::print(
+      "\n== Yaw rate and heading (targets: rate rms <= 0.02 deg/s on curve-r800, heading "
+      "<= 0.1 deg after 1 km, SfM 3-sigma >= 99 % on passing-train, time <= 4 ms)\n");
+  fmt::print(
+      "{:<14} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>7} {:>7} {:>7} "
+      "{:>7}\n",
+      "scenario", "dist_m", "fus_dps", "nosfm_dps", "sfm_dps", "base_dps", "head_deg", "nosfm_deg",
+      "sfmch_deg", "sfm3s_%", "fus3s_%", "valid_%", "kept", "rej", "gated");
+  for (const Row& r : rows) {
+    fmt::print(
+        "{:<14} {:>7.0f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>8.2f} "
+        "{:>8.2f} {:>7.1f} {:>7.0f} {:>7.0f} {:>7}\n",
+        r.scenario, r.distance_m, r.fused_rate.value() * kDeg, r.fused_rate_nosfm.value() * kDeg,
+        r.sfm_rate.value() * kDeg, r.base_rate.value() * kDeg, r.heading_err * kDeg,
+        r.heading_err_nosfm * kDeg, r.sfm_heading_err * kDeg, r.sfm_3s.percent(),
+        r.fused_3s.percent(),
+        r.sfm_measurable
+            ? 100.0 * static_cast<double>(r.sfm_valid) / static_cast<double>(r.sfm_measurable)
+            : 0.0,
+        r.sfm_valid ? r.kept / static_cast<double>(r.sfm_valid) : 0.0,
+        r.sfm_valid ? r.rejected / static_cast<double>(r.sfm_valid) : 0.0, r.gated_out);
+  }
+  fmt::print(
+      "(fus: fused with SfM; nosfm: fused without SfM (rails' curvature only); sfm: the "
+      "module alone, mean rate over its keyframe interval; base: findEssentialMat RANSAC + "
+      "recoverPose on the same feature sets; head: fused heading error at the end; sfmch: "
+      "SfM rotations chained over keyframes)\n");
+  fmt::print(
+      "\n== Time per frame, ms (SfM on one OpenCV thread; baseline includes its matching)\n");
+  fmt::print("{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "scenario", "sfm_med", "sfm_p99",
+             "feat_med", "base_med", "base_ok_%", "frames");
+  for (const Row& r : rows)
+    fmt::print("{:<14} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.1f} {:>9}\n", r.scenario,
+               median(r.time_ms), percentile(r.time_ms, 99.0), median(r.time_feat_ms),
+               median(r.base_time_ms),
+               r.base_tried
+                   ? 100.0 * static_cast<double>(r.base_ok) / static_cast<double>(r.base_tried)
+                   : 0.0,
+               r.time_ms.size());
+  fmt::print("\n== Repeatability: stored keyframe pairs, ten runs each (threads 1, 2, 1, ...)\n");
+  fmt::print("{:<14} {:>7} {:>14} {:>14}\n", "scenario", "pairs", "sfm_differ", "base_differ");
+  for (const Row& r : rows)
+    fmt::print("{:<14} {:>7} {:>14} {:>14}\n", r.scenario, r.repeat_pairs, r.repeat_differ_sfm,
+               r.repeat_differ_base);
+  return 0;
+}
