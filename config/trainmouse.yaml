@@ -138,7 +138,7 @@ sfm:
                              # point lies this close to the epipolar line through its start
                              # point and the epipole, pixels (0.01 .. 50). Raise it with a
                              # poorer calibration
-  fast_threshold: 12       # FAST-9 corner threshold on the 8-bit image, DN (1 .. 200)
+  fast_threshold: 25       # FAST-9 corner threshold on the 8-bit image, DN (1 .. 200)
   descriptor_max_distance: 80  # a match candidate differs in at most this many of the 256
                            # descriptor bits (1 .. 256)
   coarse_tolerance_px: 3.0 # the first pass, around the predicted rotation, pixels (0.01 .. 100,

@@ -64,7 +64,7 @@ struct SfmParams {
   int grid_rows = 8;
   int knn = 5;
   double epipole_tolerance_px = 0.5;
-  int fast_threshold = 12;            // FAST-9 segment test, DN of the 8-bit image
+  int fast_threshold = 25;            // FAST-9 segment test, DN of the 8-bit image
   int descriptor_max_distance = 80;   // Hamming bits (of 256) for a candidate
   double coarse_tolerance_px = 3.0;   // first pass, around the predicted rotation
   double search_margin_px = 6.0;      // search window around the predicted flow segment

@@ -22,9 +22,18 @@ namespace trainmouse::sfm {
 
 using Descriptor = std::array<std::uint64_t, 4>;  // 256 bits
 
+// Bit count without the POPCNT instruction (the build targets baseline x86-64, where
+// __builtin_popcountll is a library call): the usual SWAR sum, exact for every input.
+inline int popcount64(std::uint64_t x) {
+  x = x - ((x >> 1) & 0x5555555555555555ull);
+  x = (x & 0x3333333333333333ull) + ((x >> 2) & 0x3333333333333333ull);
+  x = (x + (x >> 4)) & 0x0f0f0f0f0f0f0f0full;
+  return static_cast<int>((x * 0x0101010101010101ull) >> 56);
+}
+
 inline int hammingDistance(const Descriptor& a, const Descriptor& b) {
-  return __builtin_popcountll(a[0] ^ b[0]) + __builtin_popcountll(a[1] ^ b[1]) +
-         __builtin_popcountll(a[2] ^ b[2]) + __builtin_popcountll(a[3] ^ b[3]);
+  return popcount64(a[0] ^ b[0]) + popcount64(a[1] ^ b[1]) + popcount64(a[2] ^ b[2]) +
+         popcount64(a[3] ^ b[3]);
 }
 
 struct Feature {

@@ -17,6 +17,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <ctime>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/core/eigen.hpp>
@@ -40,6 +41,14 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double seconds(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+// CPU time of this thread: on a machine shared with other work, wall time measures the
+// neighbours too.
+double threadCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) * 1e-6;
 }
 
 double median(std::vector<double> v) {
@@ -146,20 +155,23 @@ struct Row {
   std::size_t gated_out = 0;
   double kept = 0.0, rejected = 0.0;
   std::vector<double> time_ms, time_feat_ms, base_time_ms;
+  std::vector<double> cpu_sfm_ms;  // thread CPU time of the step with SfM minus without
   double render_s = 0.0;
   std::vector<StoredPair> pairs;
   int repeat_differ_sfm = 0, repeat_differ_base = 0, repeat_pairs = 0;
 };
 
-std::optional<Row> run(const Config& config, const std::string& name, std::optional<double> secs) {
+std::optional<Row> run(const Config& config, const std::string& name, std::optional<double> secs,
+                       std::optional<std::int64_t> frames = std::nullopt) {
   auto scenario = sim::builtinScenario(name);
   if (!scenario) {
     fmt::print("{}: {}\n", name, scenario.error().message);
     return std::nullopt;
   }
-  if (secs) {
+  if (secs || frames) {
     sim::ScenarioOverrides o;
-    o.duration_s = *secs;
+    if (secs) o.duration_s = *secs;
+    if (frames) o.frames = *frames;
     if (auto r = sim::applyOverrides(*scenario, o, config.track.rate_hz); !r) {
       fmt::print("{}: {}\n", name, r.error().message);
       return std::nullopt;
@@ -207,10 +219,19 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     const double truth_heading = gt.heading_rad - *heading0;
     truth_heading_at.emplace_back(k, truth_heading);
     cv::setNumThreads(1);
+    const double cpu0 = threadCpuMs();
     const auto& o = with->process(k, gt.t_ns, image);
+    const double cpu1 = threadCpuMs();
     const auto& n = without->process(k, gt.t_ns, image);
+    const double cpu2 = threadCpuMs();
+    if (o.sfm.measurable) row.cpu_sfm_ms.push_back((cpu1 - cpu0) - (cpu2 - cpu1));
     ++row.frames;
     row.distance_m = gt.s_m - s0;
+    if (row.frames % 200 == 0) {
+      fmt::print("  {} frame {}: {:.0f} m, render {:.0f} s\n", name, row.frames, row.distance_m,
+                 row.render_s);
+      std::fflush(stdout);
+    }
     const sfm::SfmResult& r = o.sfm;
     if (o.fused.valid) {
       row.fused_rate.add(o.fused.yaw_rate_rps - gt.yaw_rate_rps);
@@ -317,7 +338,9 @@ constexpr double kDeg = 180.0 / M_PI;
 
 int main(int argc, char** argv) {
   std::vector<std::string> names = {"curve-r800", "passing-train"};
-  std::optional<double> secs;
+  std::optional<double> secs, rate;
+  std::int64_t timing_frames = 90;
+  std::string timing_path = std::string(TRAINMOUSE_SOURCE_DIR) + "/config/trainmouse.yaml";
   std::string config_path = std::string(TRAINMOUSE_SOURCE_DIR) + "/config/trainmouse.yaml";
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -336,6 +359,12 @@ int main(int argc, char** argv) {
       secs = std::stod(a.substr(10));
     } else if (a.starts_with("--config=")) {
       config_path = a.substr(9);
+    } else if (a.starts_with("--timing-config=")) {
+      timing_path = a.substr(16);
+    } else if (a.starts_with("--rate=")) {
+      rate = std::stod(a.substr(7));
+    } else if (a.starts_with("--timing-frames=")) {
+      timing_frames = std::stoll(a.substr(16));
     } else if (a.starts_with("--benchmark")) {
       // scripts/bench.sh passes Google Benchmark's options to every binary: not ours.
     } else {
@@ -344,10 +373,19 @@ int main(int argc, char** argv) {
     }
   }
   auto config = loadConfig(config_path);
-  if (!config) {
-    fmt::print(stderr, "{}\n", config.error().message);
+  auto timing_config = loadConfig(timing_path);
+  if (!config || !timing_config) {
+    fmt::print(stderr, "{}\n", (config ? timing_config : config).error().message);
     return 2;
   }
+  // Rendering dominates (seconds per full-size frame on a curve): the accuracy runs may use a
+  // smaller camera (--config) and a lower rate (--rate); the timing always runs on the default
+  // 1280x1024 camera.
+  if (rate) config->track.rate_hz = *rate;
+  fmt::print("accuracy runs: {}x{} at {} Hz ({}); timing: {}x{}, {} frames of curve-r800\n",
+             config->track.model.width, config->track.model.height, config->track.rate_hz,
+             config_path, timing_config->track.model.width, timing_config->track.model.height,
+             timing_frames);
   LoggingConfig quiet = config->logging;
   quiet.level = "warn";
   if (auto r = configureLogging(quiet); !r) fmt::print(stderr, "{}\n", r.error().message);
@@ -367,6 +405,11 @@ int main(int argc, char** argv) {
                r->distance_m, r->render_s, seconds(t0));
     std::fflush(stdout);
     rows.push_back(std::move(*r));
+  }
+  std::optional<Row> timing;
+  if (timing_frames > 0) {
+    timing = run(*timing_config, "curve-r800", std::nullopt, timing_frames);
+    if (timing) timing->scenario = "timing-1280";
   }
   fmt::print(
       "\n== Yaw rate and heading (targets: rate rms <= 0.02 deg/s on curve-r800, heading "
@@ -397,16 +440,17 @@ int main(int argc, char** argv) {
       "SfM rotations chained over keyframes)\n");
   fmt::print(
       "\n== Time per frame, ms (SfM on one OpenCV thread; baseline includes its matching)\n");
-  fmt::print("{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "scenario", "sfm_med", "sfm_p99",
-             "feat_med", "base_med", "base_ok_%", "frames");
+  fmt::print("{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "scenario", "sfm_med", "sfm_p99",
+             "feat_med", "base_med", "base_ok_%", "frames", "cpu_med");
+  if (timing) rows.push_back(std::move(*timing));
   for (const Row& r : rows)
-    fmt::print("{:<14} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.1f} {:>9}\n", r.scenario,
+    fmt::print("{:<14} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.1f} {:>9} {:>9.2f}\n", r.scenario,
                median(r.time_ms), percentile(r.time_ms, 99.0), median(r.time_feat_ms),
                median(r.base_time_ms),
                r.base_tried
                    ? 100.0 * static_cast<double>(r.base_ok) / static_cast<double>(r.base_tried)
                    : 0.0,
-               r.time_ms.size());
+               r.time_ms.size(), median(r.cpu_sfm_ms));
   fmt::print("\n== Repeatability: stored keyframe pairs, ten runs each (threads 1, 2, 1, ...)\n");
   fmt::print("{:<14} {:>7} {:>14} {:>14}\n", "scenario", "pairs", "sfm_differ", "base_differ");
   for (const Row& r : rows)
