@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <opencv2/core/hal/intrin.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace trainmouse::sfm {
@@ -14,6 +15,7 @@ namespace {
 // cell is small against the corners a textured track bed has. Positions stay full-resolution
 // pixels; the matcher refines the end points to sub-pixel anyway.
 constexpr int kStride = 2;
+static_assert(kStride == 2, "the vector pre-test keeps every second lane");
 
 // The fixed sampling pattern of the binary test: pairs drawn once from an isotropic Gaussian
 // (sigma = 31/5, ORB's patch of 31) by a fixed integer sequence, the same on every run and
@@ -121,41 +123,66 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   corners_.clear();
   const int t = params_.fast_threshold;
   const int w = gray.cols, h = gray.rows;
+  const int x_end = w - kBorder;
   for (int y = kBorder; y < h - kBorder; y += kStride) {
     const std::uint8_t* row = gray.ptr<std::uint8_t>(y);
-    for (int x = kBorder; x < w - kBorder; x += kStride) {
-      const std::uint8_t* p = row + x;
-      const int c = p[0];
-      const int hi = c + t, lo = c - t;
-      // A run of 9 on the circle holds pixel 0 or pixel 8, and two of 0, 4, 8, 12.
-      const int p0 = p[ring_[0]], p8 = p[ring_[8]];
-      if ((p0 <= hi && p0 >= lo) && (p8 <= hi && p8 >= lo)) continue;
-      const int p4 = p[ring_[4]], p12 = p[ring_[12]];
-      const int bright4 = (p0 > hi) + (p4 > hi) + (p8 > hi) + (p12 > hi);
-      const int dark4 = (p0 < lo) + (p4 < lo) + (p8 < lo) + (p12 < lo);
-      if (bright4 < 2 && dark4 < 2) continue;
-      std::uint32_t bright = 0, dark = 0;
-      int v[16];
-      for (int i = 0; i < 16; ++i) {
-        v[i] = p[ring_[static_cast<std::size_t>(i)]];
-        bright |= static_cast<std::uint32_t>(v[i] > hi) << i;
-        dark |= static_cast<std::uint32_t>(v[i] < lo) << i;
+    // A run of 9 on the circle holds one of pixels 0, 8 and one of 4, 12, all brighter or all
+    // darker than the centre: tested for 16 pixels at once, the rest only where that holds.
+    // (Integer compares: the same result with or without the vector unit.)
+    for (int x0 = kBorder; x0 < x_end; x0 += 16) {
+      std::uint32_t lanes = 0xFFFFu;
+#if CV_SIMD128
+      if (x0 + 16 <= x_end) {
+        const std::uint8_t* q = row + x0;
+        const cv::v_uint8x16 c = cv::v_load(q);
+        const cv::v_uint8x16 tv = cv::v_setall_u8(static_cast<std::uint8_t>(t));
+        const cv::v_uint8x16 hi = c + tv, lo = c - tv;  // saturating
+        const cv::v_uint8x16 a0 = cv::v_load(q + ring_[0]), a8 = cv::v_load(q + ring_[8]);
+        const cv::v_uint8x16 a4 = cv::v_load(q + ring_[4]), a12 = cv::v_load(q + ring_[12]);
+        // Saturation makes "> 255" and "< 0" impossible, as in the scalar test.
+        const cv::v_uint8x16 bright = ((a0 > hi) | (a8 > hi)) & ((a4 > hi) | (a12 > hi));
+        const cv::v_uint8x16 dark = ((a0 < lo) | (a8 < lo)) & ((a4 < lo) | (a12 < lo));
+        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark));
       }
-      auto run9 = [](std::uint32_t m) {
-        std::uint32_t r = m | (m << 16);
-        std::uint32_t a = r;
-        for (int k = 1; k < 9; ++k) a &= r >> k;
-        return (a & 0xFFFFu) != 0;
-      };
-      const bool is_bright = run9(bright);
-      const bool is_dark = !is_bright && run9(dark);
-      if (!is_bright && !is_dark) continue;
-      int score = 0;
-      for (int i = 0; i < 16; ++i)
-        score += is_bright ? std::max(0, v[i] - hi) : std::max(0, lo - v[i]);
-      score = std::max(score, 1);
-      corners_.push_back({x, y, score});
-      score_.at<int>(y, x) = score;
+#endif
+      // Only the lattice columns (x - kBorder even).
+      lanes &= 0x5555u;
+      for (; lanes != 0; lanes &= lanes - 1) {
+        const int x = x0 + __builtin_ctz(lanes);
+        if (x >= x_end) break;
+        const std::uint8_t* p = row + x;
+        const int c = p[0];
+        const int hi = c + t, lo = c - t;
+        // A run of 9 on the circle holds pixel 0 or pixel 8, and two of 0, 4, 8, 12.
+        const int p0 = p[ring_[0]], p8 = p[ring_[8]];
+        if ((p0 <= hi && p0 >= lo) && (p8 <= hi && p8 >= lo)) continue;
+        const int p4 = p[ring_[4]], p12 = p[ring_[12]];
+        const int bright4 = (p0 > hi) + (p4 > hi) + (p8 > hi) + (p12 > hi);
+        const int dark4 = (p0 < lo) + (p4 < lo) + (p8 < lo) + (p12 < lo);
+        if (bright4 < 2 && dark4 < 2) continue;
+        std::uint32_t bright = 0, dark = 0;
+        int v[16];
+        for (int i = 0; i < 16; ++i) {
+          v[i] = p[ring_[static_cast<std::size_t>(i)]];
+          bright |= static_cast<std::uint32_t>(v[i] > hi) << i;
+          dark |= static_cast<std::uint32_t>(v[i] < lo) << i;
+        }
+        auto run9 = [](std::uint32_t m) {
+          std::uint32_t r = m | (m << 16);
+          std::uint32_t a = r;
+          for (int k = 1; k < 9; ++k) a &= r >> k;
+          return (a & 0xFFFFu) != 0;
+        };
+        const bool is_bright = run9(bright);
+        const bool is_dark = !is_bright && run9(dark);
+        if (!is_bright && !is_dark) continue;
+        int score = 0;
+        for (int i = 0; i < 16; ++i)
+          score += is_bright ? std::max(0, v[i] - hi) : std::max(0, lo - v[i]);
+        score = std::max(score, 1);
+        corners_.push_back({x, y, score});
+        score_.at<int>(y, x) = score;
+      }
     }
   }
   // Non-maximum suppression on the tested lattice, ties broken by the total order.
