@@ -160,6 +160,11 @@ sfm:
                            # near-degenerate rotation/translation split apart
   point_sigma_px: 0.3      # floor of the end-point error used for the covariance, pixels
                            # (0.001 .. 10)
+  fuse_heading: false      # true: the SfM's yaw since its keyframe updates the fusion's heading
+                           # (gated; degraded bits 2/3 when missing or rejected). Off by default:
+                           # on curves the SfM still under-reads the yaw (bench_sfm), and the
+                           # fused heading is better from the rails' curvature alone. The SfM
+                           # runs and fills the CSV's sfm_* columns either way
 
 # The AprilTag detector on the tag camera's frames (src/tags).
 tags:

@@ -257,25 +257,27 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.coarse_tolerance_px =
         m.number("coarse_tolerance_px", p.coarse_tolerance_px, Range::closed(0.01, 100.0));
     if (p.coarse_tolerance_px < p.epipole_tolerance_px)
-      m.fail("coarse_tolerance_px",
-             fmt::format("must be >= sfm.epipole_tolerance_px ({}), got {}",
-                         formatNumber(p.epipole_tolerance_px),
-                         formatNumber(p.coarse_tolerance_px)));
-    p.search_margin_px = m.number("search_margin_px", p.search_margin_px, Range::closed(0.5, 200.0));
+      m.fail("coarse_tolerance_px", fmt::format("must be >= sfm.epipole_tolerance_px ({}), got {}",
+                                                formatNumber(p.epipole_tolerance_px),
+                                                formatNumber(p.coarse_tolerance_px)));
+    p.search_margin_px =
+        m.number("search_margin_px", p.search_margin_px, Range::closed(0.5, 200.0));
     p.max_flow_px = m.number("max_flow_px", p.max_flow_px, Range::closed(1.0, 2000.0));
-    p.max_depth_factor = m.number("max_depth_factor", p.max_depth_factor, Range::closed(1.0, 100.0));
+    p.max_depth_factor =
+        m.number("max_depth_factor", p.max_depth_factor, Range::closed(1.0, 100.0));
     p.min_matches = integerIn(m, "min_matches", p.min_matches, 8, 100000);
     if (p.min_matches > p.max_features)
-      m.fail("min_matches", fmt::format("must be <= sfm.max_features ({}), got {}",
-                                        p.max_features, p.min_matches));
+      m.fail("min_matches", fmt::format("must be <= sfm.max_features ({}), got {}", p.max_features,
+                                        p.min_matches));
     p.min_baseline_m = m.number("min_baseline_m", p.min_baseline_m, Range::closed(0.001, 100.0));
     p.keyframe_min_fraction =
         m.number("keyframe_min_fraction", p.keyframe_min_fraction, Range::closed(0.0, 1.0));
     p.keyframe_max_frames = integerIn(m, "keyframe_max_frames", p.keyframe_max_frames, 1, 600);
     p.gn_iterations = integerIn(m, "gn_iterations", p.gn_iterations, 1, 100);
-    p.direction_prior_sigma_rad = m.number("direction_prior_sigma_rad",
-                                           p.direction_prior_sigma_rad, Range::closed(1e-6, 1.0));
+    p.direction_prior_sigma_rad = m.number("direction_prior_sigma_rad", p.direction_prior_sigma_rad,
+                                           Range::closed(1e-6, 1.0));
     p.point_sigma_px = m.number("point_sigma_px", p.point_sigma_px, Range::closed(0.001, 10.0));
+    p.fuse_heading = m.boolean("fuse_heading", p.fuse_heading);
     m.finish();
   }
 

@@ -64,19 +64,20 @@ struct SfmParams {
   int grid_rows = 8;
   int knn = 5;
   double epipole_tolerance_px = 0.5;
-  int fast_threshold = 25;            // FAST-9 segment test, DN of the 8-bit image
-  int descriptor_max_distance = 80;   // Hamming bits (of 256) for a candidate
-  double coarse_tolerance_px = 3.0;   // first pass, around the predicted rotation
-  double search_margin_px = 6.0;      // search window around the predicted flow segment
-  double max_flow_px = 400.0;         // longest flow line searched
-  double max_depth_factor = 3.0;      // window reaches objects at 1/this of the ground's depth
-  int min_matches = 30;               // fewer kept matches: no estimate
-  double min_baseline_m = 0.2;        // camera travel since the keyframe before estimating
+  int fast_threshold = 25;             // FAST-9 segment test, DN of the 8-bit image
+  int descriptor_max_distance = 80;    // Hamming bits (of 256) for a candidate
+  double coarse_tolerance_px = 3.0;    // first pass, around the predicted rotation
+  double search_margin_px = 6.0;       // search window around the predicted flow segment
+  double max_flow_px = 400.0;          // longest flow line searched
+  double max_depth_factor = 3.0;       // window reaches objects at 1/this of the ground's depth
+  int min_matches = 30;                // fewer kept matches: no estimate
+  double min_baseline_m = 0.2;         // camera travel since the keyframe before estimating
   double keyframe_min_fraction = 0.4;  // keep the keyframe while this fraction still matches
-  int keyframe_max_frames = 30;       // and at most this many frames
-  int gn_iterations = 8;              // Gauss-Newton iterations per pass
+  int keyframe_max_frames = 30;        // and at most this many frames
+  int gn_iterations = 8;               // Gauss-Newton iterations per pass
   double direction_prior_sigma_rad = 0.02;  // weight of the correlator's direction of motion
-  double point_sigma_px = 0.3;        // floor of the end-point error for the covariance
+  double point_sigma_px = 0.3;              // floor of the end-point error for the covariance
+  bool fuse_heading = false;                // feed the SfM's yaw into the fusion's heading
 };
 
 struct TagParams {

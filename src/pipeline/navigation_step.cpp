@@ -56,7 +56,8 @@ NavigationStep::NavigationStep(mouse::TrackOdometer odometer, std::optional<sfm:
     : odometer_(std::move(odometer)),
       sfm_(std::move(sfm)),
       fusion_(std::move(fusion)),
-      nominal_mount_(nominal_mount) {
+      nominal_mount_(nominal_mount),
+      fuse_sfm_(sfm_ && sfm_->fusesHeading()) {
   out_.sfm.status = sfm_ ? "none" : "disabled";
 }
 
@@ -88,7 +89,7 @@ const NavigationStep::Output& NavigationStep::process(std::int64_t frame, std::i
     in.mount = e.pose.valid ? e.pose.mount : nominal_mount_;
     in.sigma_z = e.sigma_z;
     out_.sfm = sfm_->process(in, image);
-    addRotation(obs, out_.sfm);
+    if (fuse_sfm_) addRotation(obs, out_.sfm);
   }
   out_.fused = fusion_.process(obs);
   out_.report = makeReport(out_.fused, health, dropped_now);

@@ -71,6 +71,7 @@ class NavigationStep {
   std::optional<sfm::SfmTracker> sfm_;
   fusion::NavigationFusion fusion_;
   Mount nominal_mount_;
+  bool fuse_sfm_ = false;  // sfm.fuse_heading
   CanEncoder encoder_;
   Output out_;
   bool started_ = false;

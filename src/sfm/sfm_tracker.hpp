@@ -77,6 +77,7 @@ class SfmTracker {
   const SfmResult& process(const SfmFrame& in, const cv::Mat& image);
 
   const SfmCounters& counters() const { return counters_; }
+  bool fusesHeading() const { return params_.fuse_heading; }
   const MotionEstimator& estimator() const { return estimator_; }
   const FeatureSet& keyframeFeatures() const { return kf_set_; }
   const FeatureSet& currentFeatures() const { return cur_set_; }

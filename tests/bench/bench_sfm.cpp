@@ -182,7 +182,10 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     fmt::print("{}: {}\n", name, sim.error().message);
     return std::nullopt;
   }
-  auto with = pipeline::NavigationStep::create(config);
+  // The fusion with the SfM's yaw (sfm.fuse_heading, off by default) beside the one without.
+  Config with_cfg = config;
+  with_cfg.sfm.fuse_heading = true;
+  auto with = pipeline::NavigationStep::create(with_cfg);
   Config no_sfm_cfg = config;
   no_sfm_cfg.sfm.enabled = false;
   auto without = pipeline::NavigationStep::create(no_sfm_cfg);

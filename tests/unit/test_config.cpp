@@ -142,6 +142,7 @@ TEST(Config, ShippedConfigEqualsStructDefaults) {
   EXPECT_EQ(c.sfm.gn_iterations, d.sfm.gn_iterations);
   EXPECT_EQ(c.sfm.direction_prior_sigma_rad, d.sfm.direction_prior_sigma_rad);
   EXPECT_EQ(c.sfm.point_sigma_px, d.sfm.point_sigma_px);
+  EXPECT_EQ(c.sfm.fuse_heading, d.sfm.fuse_heading);
 
   EXPECT_EQ(c.tag_detector.enabled, d.tag_detector.enabled);
   EXPECT_EQ(c.tag_detector.family, d.tag_detector.family);
@@ -560,7 +561,6 @@ TEST(Logging, BadConfigLevel) {
   ASSERT_FALSE(r.has_value());
   EXPECT_EQ(r.error().message.rfind("logging.level: unknown level 'loud'", 0), 0u);
 }
-
 
 TEST(ConfigError, TagRegionOfInterest) {
   // kMinimal has no tag camera: the ROI is checked for its own shape only.
