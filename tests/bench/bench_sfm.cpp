@@ -7,7 +7,10 @@
 //   2. repeatability: stored keyframe pairs estimated ten times each (threads 1 and 2 in turn),
 //      how many pairs gave differing results, for the SfM module and for the baseline.
 //
-//   bench_sfm [--scenarios=curve-r800,passing-train] [--seconds=N] [--config=FILE]
+//   bench_sfm [--scenarios=curve-r800,passing-train] [--seconds=N] [--config=FILE] [--rate=HZ]
+//             [--timing-config=FILE] [--timing-frames=N]
+// (defaults: tests/integration/small-camera.yaml at 20 Hz for accuracy; config/trainmouse.yaml,
+// 90 frames of curve-r800, for the time per frame)
 //
 // The baseline lives here only, never in the product (DESIGN.md).
 #include <fmt/format.h>
@@ -341,10 +344,14 @@ constexpr double kDeg = 180.0 / M_PI;
 
 int main(int argc, char** argv) {
   std::vector<std::string> names = {"curve-r800", "passing-train"};
-  std::optional<double> secs, rate;
+  // Defaults that scripts/bench.sh can afford: rendering a full-size frame of a curve costs
+  // seconds, so accuracy runs on the half-size camera at 20 Hz (about 20 min for both
+  // scenarios); the time per frame is measured on the default 1280x1024 camera.
+  std::optional<double> secs, rate = 20.0;
   std::int64_t timing_frames = 90;
   std::string timing_path = std::string(TRAINMOUSE_SOURCE_DIR) + "/config/trainmouse.yaml";
-  std::string config_path = std::string(TRAINMOUSE_SOURCE_DIR) + "/config/trainmouse.yaml";
+  std::string config_path =
+      std::string(TRAINMOUSE_SOURCE_DIR) + "/tests/integration/small-camera.yaml";
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     if (a.starts_with("--scenarios=")) {
