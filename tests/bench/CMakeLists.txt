@@ -25,3 +25,9 @@ target_compile_definitions(bench_tags PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_S
 add_executable(bench_recording bench_recording.cpp)
 target_link_libraries(bench_recording PRIVATE trainmouse_recording trainmouse_replay_source
                       Threads::Threads)
+# The SfM module through the navigation step on rendered scenarios (yaw rate, heading, 3-sigma
+# consistency, time per frame) beside the OpenCV findEssentialMat (RANSAC) + recoverPose
+# baseline on the same features, and the repeatability of both over ten runs.
+add_executable(bench_sfm bench_sfm.cpp)
+target_link_libraries(bench_sfm PRIVATE trainmouse_pipeline trainmouse_sfm trainmouse_sim)
+target_compile_definitions(bench_sfm PRIVATE TRAINMOUSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
