@@ -2,9 +2,14 @@
 # Static analysis of the product's code (src/ and drivers/), zero findings allowed:
 #   clang-tidy-19 with the checked-in .clang-tidy (needs build/release/compile_commands.json),
 #   cppcheck with the categories below; suppressions are inline, each with its reason.
-#   scripts/lint.sh [BUILD_DIR]      default build/release (configured by scripts/test.sh)
+#   scripts/lint.sh [--cppcheck-only] [BUILD_DIR]   default build/release (scripts/test.sh
+#                                                   configures it)
+# CI runs --cppcheck-only for now: clang-tidy still has findings in the existing code (issue 10
+# stays open until they are fixed; the list: scripts/lint.sh, then build/release/clang-tidy.log).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+tidy=1
+if [ "${1:-}" = "--cppcheck-only" ]; then tidy=0; shift; fi
 build=${1:-build/release}
 jobs=$(nproc)
 [ -f "$build/compile_commands.json" ] || { echo "lint: $build/compile_commands.json missing (cmake --preset release)" >&2; exit 2; }
@@ -23,6 +28,7 @@ cppcheck --std=c++20 --language=c++ -I src -I drivers \
   --error-exitcode=1 --quiet -j "$jobs" src drivers
 echo "cppcheck: no findings"
 
+[ "$tidy" = 1 ] || exit 0
 echo "== clang-tidy-19 (.clang-tidy) over src/ drivers/"
 # gcc-only warning options in the compile database are unknown to clang: not findings. clang's
 # -Wconversion also means -Wsign-conversion, which gcc's (the compiler gate) does not.

@@ -724,11 +724,29 @@ int runReplay(const Config& config, const ReplayOptions& o) {
       }
       if (failure) break;
     }
-    if (video)
-      if (auto w = video->add(*image, *step, out, fix_note); !w) {
+    if (video) {
+      // The SfM's kept flow lines (keyframe corner -> refined end point) and its epipole.
+      SfmDebug sfm_view;
+      const SfmDebug* sfm_shown = nullptr;
+      if (const sfm::SfmTracker* tracker = step->sfm(); tracker && out.sfm.valid) {
+        const auto& kf = tracker->keyframeFeatures().points;
+        for (const auto& m : tracker->estimator().matches()) {
+          if (m.kf < 0 || static_cast<std::size_t>(m.kf) >= kf.size()) continue;
+          const auto& a = kf[static_cast<std::size_t>(m.kf)];
+          sfm_view.flow.emplace_back(
+              cv::Point2f(static_cast<float>(a.x), static_cast<float>(a.y)),
+              cv::Point2f(static_cast<float>(m.end_px.x()), static_cast<float>(m.end_px.y())));
+        }
+        const auto& K = config.track.model.K;  // the epipole is given from the principal point
+        sfm_view.epipole = cv::Point2f(static_cast<float>(out.sfm.epipole_px.x() + K[2]),
+                                       static_cast<float>(out.sfm.epipole_px.y() + K[5]));
+        sfm_shown = &sfm_view;
+      }
+      if (auto w = video->add(*image, *step, out, fix_note, sfm_shown); !w) {
         failure = w.error();
         break;
       }
+    }
     if (!o.timings.empty()) {
       auto ms = [](std::int64_t ns) { return static_cast<double>(ns) * 1e-6; };
       if (auto w = timings.writeLine(fmt::format("{},{:.4f},{:.4f},{:.4f},{:.4f}", e.frame,

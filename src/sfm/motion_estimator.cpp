@@ -173,7 +173,10 @@ void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& 
                                         const MotionPrediction& p) {
   const Eigen::Matrix3d Rt = p.R.transpose();
   compensated_.clear();
-  double x0 = std::numeric_limits<double>::infinity(), y0 = x0, x1 = -x0, y1 = -x0;
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  double x0 = kInf, y0 = kInf;  // bounding box of the compensated points, empty so far
+  // cppcheck-suppress duplicateAssignExpression ; both maxima start at -inf on purpose
+  double x1 = -kInf, y1 = -kInf;
   for (const auto& x : cur.normalised) {
     const Eigen::Vector3d v = Rt * Eigen::Vector3d(x.x(), x.y(), 1.0);
     if (v.z() <= 1e-9) {
