@@ -14,8 +14,7 @@ namespace fs = std::filesystem;
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   using trainmouse::SequenceCamera;
-  const auto parts =
-      trainmouse::fuzz::splitParts({reinterpret_cast<const char*>(data), size}, 5);
+  const auto parts = trainmouse::fuzz::splitParts({reinterpret_cast<const char*>(data), size}, 5);
   const fs::path dir = trainmouse::fuzz::scratchDir() / "seq";
   fs::remove_all(dir);
   fs::create_directories(dir / "track");

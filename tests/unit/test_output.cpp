@@ -633,10 +633,17 @@ TEST(CandumpLog, FormatRejectsWhatCandumpCannotPrint) {
   EXPECT_FALSE(formatCandumpLine(f, 0, "").has_value());
   EXPECT_FALSE(formatCandumpLine(f, 0, "can 0").has_value());
   // A NUL or control character would be cut or mangled in the line (found by fuzz_candump).
-  EXPECT_FALSE(formatCandumpLine(f, 0, std::string_view("vcan\0" "0", 6)).has_value());
-  EXPECT_FALSE(formatCandumpLine(f, 0, "can\x15" "0").has_value());
-  EXPECT_FALSE(parseCandumpLine(std::string_view("(0000000001.000000) vc\0n0 123#", 31), "x:1")
+  EXPECT_FALSE(formatCandumpLine(f, 0,
+                                 std::string_view("vcan\0"
+                                                  "0",
+                                                  6))
                    .has_value());
+  EXPECT_FALSE(formatCandumpLine(f, 0,
+                                 "can\x15"
+                                 "0")
+                   .has_value());
+  EXPECT_FALSE(
+      parseCandumpLine(std::string_view("(0000000001.000000) vc\0n0 123#", 31), "x:1").has_value());
   EXPECT_FALSE(formatCandumpLine(classic(0x800, {}), 0, "can0").has_value());
   CanFrame long_classic = f;
   long_classic.length = 9;
