@@ -643,7 +643,7 @@ TEST(CandumpLog, FormatRejectsWhatCandumpCannotPrint) {
                                  "0")
                    .has_value());
   EXPECT_FALSE(
-      parseCandumpLine(std::string_view("(0000000001.000000) vc\0n0 123#", 31), "x:1").has_value());
+      parseCandumpLine(std::string_view("(0000000001.000000) vc\0n0 123#", 30), "x:1").has_value());
   EXPECT_FALSE(formatCandumpLine(classic(0x800, {}), 0, "can0").has_value());
   CanFrame long_classic = f;
   long_classic.length = 9;
