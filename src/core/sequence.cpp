@@ -351,6 +351,20 @@ Expected<void> checkCameraForWriting(const CameraModel& cam, const char* name) {
 // ---------------------------------------------------------------------------------------------
 // Tag map
 
+void emitGaugeAndCameras(YAML::Emitter& out, const SequenceInfo& info) {
+  out << YAML::Key << "track_gauge_m" << YAML::Value << formatNumber(info.track_gauge_m);
+  out << YAML::Key << "cameras" << YAML::Value << YAML::BeginMap;
+  out << YAML::Key << "track" << YAML::Value << YAML::BeginMap;
+  emitCameraModel(out, info.track);
+  out << YAML::EndMap;
+  if (info.tags) {
+    out << YAML::Key << "tags" << YAML::Value << YAML::BeginMap;
+    emitCameraModel(out, *info.tags);
+    out << YAML::EndMap;
+  }
+  out << YAML::EndMap;
+}
+
 Expected<std::vector<TagMapEntry>> readTagMap(const fs::path& path) {
   auto csv_or = readCsv(path);
   if (!csv_or) return std::unexpected(csv_or.error());
@@ -606,17 +620,7 @@ Expected<SequenceWriter> SequenceWriter::create(const fs::path& dir, const Seque
   YAML::Emitter out;
   out << YAML::BeginMap;
   out << YAML::Key << "format" << YAML::Value << kSequenceFormat;
-  out << YAML::Key << "track_gauge_m" << YAML::Value << formatNumber(info.track_gauge_m);
-  out << YAML::Key << "cameras" << YAML::Value << YAML::BeginMap;
-  out << YAML::Key << "track" << YAML::Value << YAML::BeginMap;
-  emitCameraModel(out, info.track);
-  out << YAML::EndMap;
-  if (info.tags) {
-    out << YAML::Key << "tags" << YAML::Value << YAML::BeginMap;
-    emitCameraModel(out, *info.tags);
-    out << YAML::EndMap;
-  }
-  out << YAML::EndMap;
+  emitGaugeAndCameras(out, info);
   out << YAML::EndMap;
   if (!out.good())
     return fail(fmt::format("{}: YAML emitter error: {}", display(dir / "sequence.yaml"),

@@ -13,6 +13,10 @@
 #include "core/error.hpp"
 #include "core/geometry.hpp"
 
+namespace YAML {
+class Emitter;
+}
+
 namespace trainmouse {
 
 inline constexpr const char* kSequenceFormat = "trainmouse-sequence/1";
@@ -63,6 +67,10 @@ struct TagMapEntry {
 // Reads tagmap.csv (also used for a tag map file named in the config). Rejects duplicate
 // (family, id) pairs, unknown families, non-positive sizes and malformed numbers, file:line.
 Expected<std::vector<TagMapEntry>> readTagMap(const std::filesystem::path& file);
+
+// The track gauge and the camera models as sequence.yaml writes them (into an open map); also
+// the calibration record of a recording.
+void emitGaugeAndCameras(YAML::Emitter& out, const SequenceInfo& info);
 
 class SequenceReader {
  public:

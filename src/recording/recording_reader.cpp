@@ -110,17 +110,8 @@ std::string_view indexUseName(IndexUse u) {
 std::string calibrationYaml(const SequenceInfo& info) {
   YAML::Emitter out;
   out << YAML::BeginMap;
-  out << YAML::Key << "track_gauge_m" << YAML::Value << formatNumber(info.track_gauge_m);
-  out << YAML::Key << "cameras" << YAML::Value << YAML::BeginMap;
-  out << YAML::Key << "track" << YAML::Value << YAML::BeginMap;
-  emitCameraModel(out, info.track);
+  emitGaugeAndCameras(out, info);
   out << YAML::EndMap;
-  if (info.tags) {
-    out << YAML::Key << "tags" << YAML::Value << YAML::BeginMap;
-    emitCameraModel(out, *info.tags);
-    out << YAML::EndMap;
-  }
-  out << YAML::EndMap << YAML::EndMap;
   return std::string(out.c_str()) + "\n";
 }
 

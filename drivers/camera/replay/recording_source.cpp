@@ -13,18 +13,6 @@ namespace trainmouse::replay {
 using recording::FrameStatus;
 using recording::RecordCamera;
 
-namespace {
-
-void sleepUntil(std::int64_t t_ns) {
-  timespec ts{};
-  ts.tv_sec = t_ns / 1'000'000'000;
-  ts.tv_nsec = t_ns % 1'000'000'000;
-  while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
-  }
-}
-
-}  // namespace
-
 Expected<std::unique_ptr<RecordingSource>> RecordingSource::open(const std::filesystem::path& dir,
                                                                  RecordCamera camera,
                                                                  const CameraConfig& config,
@@ -106,11 +94,11 @@ GrabResult RecordingSource::grab(CameraFrame& into, std::int64_t timeout_ns) {
                              static_cast<double>(f.header.capture_ns - first_t_ns_) / rate_));
     const std::int64_t now = monotonicNs();
     if (due - now > timeout_ns) {
-      sleepUntil(now + timeout_ns);
+      sleepUntilMonotonicNs(now + timeout_ns);
       ++counters_.timeouts;
       return GrabResult::timeout;
     }
-    sleepUntil(due);
+    sleepUntilMonotonicNs(due);
   }
   ahead_.copyTo(into.image);
   ahead_ok_ = false;

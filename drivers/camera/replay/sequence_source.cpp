@@ -10,18 +10,6 @@
 
 namespace trainmouse::replay {
 
-namespace {
-
-void sleepUntil(std::int64_t t_ns) {
-  timespec ts{};
-  ts.tv_sec = t_ns / 1'000'000'000;
-  ts.tv_nsec = t_ns % 1'000'000'000;
-  while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
-  }
-}
-
-}  // namespace
-
 Expected<std::unique_ptr<SequenceSource>> SequenceSource::open(const std::filesystem::path& dir,
                                                                SequenceCamera camera,
                                                                const CameraConfig& config,
@@ -88,11 +76,11 @@ GrabResult SequenceSource::grab(CameraFrame& into, std::int64_t timeout_ns) {
         static_cast<std::int64_t>(std::llround(static_cast<double>(e.t_ns - first_t_ns_) / rate_));
     const std::int64_t now = monotonicNs();
     if (due - now > timeout_ns) {
-      sleepUntil(now + timeout_ns);
+      sleepUntilMonotonicNs(now + timeout_ns);
       ++counters_.timeouts;
       return GrabResult::timeout;
     }
-    sleepUntil(due);
+    sleepUntilMonotonicNs(due);
   }
   decoded_->copyTo(into.image);
   into.meta.sequence = e.frame;
