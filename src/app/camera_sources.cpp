@@ -17,7 +17,9 @@ Expected<std::unique_ptr<CameraSource>> makeCameraSource(const Config& config,
   const bool tags = role == "cameras.tags";
   if (camera.driver == "replay") {
     if (camera.device.empty())
-      return fail(fmt::format("{}.device: the replay driver needs a sequence directory", role));
+      return fail(fmt::format(
+          "{}.device: the replay driver needs a sequence directory or a recording", role));
+    if (auto r = checkReplayDirectory(camera.device, role); !r) return std::unexpected(r.error());
     if (isRecordingDirectory(camera.device)) {
       auto s = replay::RecordingSource::open(
           camera.device, tags ? recording::RecordCamera::tags : recording::RecordCamera::track,
@@ -60,6 +62,14 @@ Expected<std::unique_ptr<CameraSource>> makeCameraSource(const Config& config,
 bool isRecordingDirectory(const std::filesystem::path& dir) {
   std::error_code ec;
   return std::filesystem::is_regular_file(dir / recording::kStreamFile, ec);
+}
+
+Expected<void> checkReplayDirectory(const std::filesystem::path& dir, const std::string& role) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(dir, ec)) return {};
+  return fail(fmt::format(
+      "{}.device: '{}' is neither a sequence directory nor a recording (no such directory)", role,
+      dir.string()));
 }
 
 Expected<std::unique_ptr<DigitalIo>> makeDigitalIo(const Config& config) {

@@ -18,6 +18,10 @@ Expected<std::unique_ptr<CameraSource>> makeCameraSource(const Config& config,
 // A trainmouse recording (frames.tmrec inside) rather than a sequence directory.
 bool isRecordingDirectory(const std::filesystem::path& dir);
 
+// A replay device that is no directory at all: the error names the role and says what was
+// expected (a sequence directory or a recording).
+Expected<void> checkReplayDirectory(const std::filesystem::path& dir, const std::string& role);
+
 // nullptr when gpio.enabled is false.
 Expected<std::unique_ptr<DigitalIo>> makeDigitalIo(const Config& config);
 

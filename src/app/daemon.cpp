@@ -212,6 +212,12 @@ int runDaemon(Config config, const RunOptions& o) {
   const bool deterministic = (config.track.driver == "replay" || config.track.driver == "sim") &&
                              config.track.replay_rate == 0.0;
 
+  if (config.track.driver == "replay") {
+    if (auto r = checkReplayDirectory(config.track.device, "cameras.track"); !r) {
+      std::fprintf(stderr, "trainmouse run: %s\n", r.error().message.c_str());
+      return kExitBadInput;
+    }
+  }
   std::optional<recording::RecordingReader> recorded;  // replaying a recording
   if (config.track.driver == "replay" && isRecordingDirectory(config.track.device)) {
     auto reader = recording::RecordingReader::open(config.track.device);

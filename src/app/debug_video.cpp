@@ -61,7 +61,8 @@ Expected<std::unique_ptr<DebugVideo>> DebugVideo::open(const std::filesystem::pa
 
 Expected<void> DebugVideo::add(const cv::Mat& camera_frame, const pipeline::NavigationStep& step,
                                const pipeline::NavigationStep::Output& out,
-                               const std::string& fix_note, const SfmDebug* sfm) {
+                               const std::string& fix_note, const SfmDebug* sfm,
+                               const TagDebug* tags) {
   canvas_.setTo(cv::Scalar(24, 24, 24));
   const cv::Scalar yellow(0, 220, 255), green(60, 220, 60), red(60, 60, 230), white(235, 235, 235),
       cyan(230, 200, 40);
@@ -108,6 +109,29 @@ Expected<void> DebugVideo::add(const cv::Mat& camera_frame, const pipeline::Navi
   }
   cv::putText(right, "rectified track area: template (yellow), match (green)", {8, 20},
               cv::FONT_HERSHEY_SIMPLEX, 0.5, white, 1, cv::LINE_AA);
+  if (tags && !tags->image.empty()) {
+    constexpr int kInsetW = 256, kInsetH = 205, kMargin = 6;
+    const cv::Rect box(kPanelW - kInsetW - kMargin, kPanelH - kInsetH - kMargin, kInsetW, kInsetH);
+    cv::Mat inset = right(box);
+    inset.setTo(cv::Scalar(0, 0, 0));
+    cv::cvtColor(tags->image, colour_, cv::COLOR_GRAY2BGR);
+    const auto [is, ioff] = fitInto(colour_, inset);
+    auto toInset = [&](cv::Point2f p) {
+      return cv::Point(static_cast<int>(ioff.x + p.x * is), static_cast<int>(ioff.y + p.y * is));
+    };
+    for (const auto& t : tags->tags) {
+      std::array<cv::Point, 4> q;
+      for (std::size_t k = 0; k < 4; ++k) q[k] = toInset(t.corners[k]);
+      const cv::Point* outline = q.data();
+      const int corners = 4;
+      cv::polylines(inset, &outline, &corners, 1, true, t.fixed ? green : red, 2, cv::LINE_AA);
+      cv::putText(inset, fmt::format("{}", t.id), q[0] + cv::Point(2, -4), cv::FONT_HERSHEY_SIMPLEX,
+                  0.45, t.fixed ? green : red, 1, cv::LINE_AA);
+    }
+    cv::rectangle(right, box, white, 1);
+    cv::putText(right, fmt::format("tag camera frame {}", tags->frame_index), {box.x, box.y - 6},
+                cv::FONT_HERSHEY_SIMPLEX, 0.45, white, 1, cv::LINE_AA);
+  }
 
   // Below: the numbers.
   const auto& r = out.report;

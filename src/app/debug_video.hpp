@@ -5,7 +5,10 @@
 //  - left: the camera frame (8-bit), with the SfM flow lines and the epipole when given;
 //  - right: the rectified track area as the correlator saw it (only the parts it reads are
 //    rectified), the keyframe's template (yellow) and where this frame matched it (green);
+//    inset, the last tag-camera frame with a detection: each tag's outline and id, green when
+//    it gave a position fix, red when not (not in the map, or refused);
 //  - below: speed, distance, valid/standstill, state, status, and the last position fix.
+#include <array>
 #include <filesystem>
 #include <memory>
 #include <opencv2/core.hpp>
@@ -23,11 +26,22 @@ class VideoWriter;
 
 namespace trainmouse::app {
 
-// What the SfM module can show; filled by the caller once src/sfm exposes it (the hook: until
-// then the replay passes nothing and the panel says so).
+// What the SfM module shows: its kept flow lines and epipole (nothing when it has no estimate).
 struct SfmDebug {
   std::vector<std::pair<cv::Point2f, cv::Point2f>> flow;  // matched features, previous -> this
   std::optional<cv::Point2f> epipole;                     // image pixels
+};
+
+// The last tag-camera frame in which the detector found tags.
+struct TagDebug {
+  cv::Mat image;  // 8-bit
+  std::size_t frame_index = 0;
+  struct Tag {
+    std::array<cv::Point2f, 4> corners;
+    int id = 0;
+    bool fixed = false;
+  };
+  std::vector<Tag> tags;
 };
 
 class DebugVideo {
@@ -41,7 +55,7 @@ class DebugVideo {
   // fix_note: a line about a position fix that reached the fusion at this frame, or empty.
   Expected<void> add(const cv::Mat& camera_frame, const pipeline::NavigationStep& step,
                      const pipeline::NavigationStep::Output& out, const std::string& fix_note,
-                     const SfmDebug* sfm = nullptr);
+                     const SfmDebug* sfm = nullptr, const TagDebug* tags = nullptr);
   Expected<void> close();
   int frames() const { return frames_; }
 

@@ -21,6 +21,7 @@
 #include <thread>
 #include <utility>
 
+#include "app/camera_sources.hpp"
 #include "app/debug_video.hpp"
 #include "app/tag_fixes.hpp"
 #include "core/logging.hpp"
@@ -584,6 +585,16 @@ std::string formatReplaySummary(const ReplaySummary& s) {
 
 int runReplay(const Config& config, const ReplayOptions& o) {
   auto log = logger("app");
+  if (isRecordingDirectory(o.sequence)) {
+    // The frame-by-frame views (CSV of every stage, debug video) read sequences; the daemon
+    // replays recordings through the same step.
+    std::fprintf(stderr,
+                 "trainmouse replay: %s is a recording, not a sequence directory: replay it with "
+                 "`trainmouse run --replay %s --rate 0 --output RUN.csv`, or make a sequence of "
+                 "it with `trainmouse convert`\n",
+                 o.sequence.string().c_str(), o.sequence.string().c_str());
+    return kExitBadInput;
+  }
   auto reader = SequenceReader::open(o.sequence);
   if (!reader) {
     std::fprintf(stderr, "trainmouse replay: %s\n", reader.error().message.c_str());
@@ -611,6 +622,7 @@ int runReplay(const Config& config, const ReplayOptions& o) {
   }
   // The sequence's tag frames, through the same localiser as the daemon's tag thread.
   std::optional<tags::TagLocaliserCounters> tag_counters;
+  std::vector<TagFrameDetections> tag_views;  // for the debug video only
   if (config.tags.enabled && config.tag_detector.enabled &&
       !reader->frames(SequenceCamera::Tags).empty()) {
     const std::filesystem::path seq_map = o.sequence / "tagmap.csv";
@@ -623,7 +635,8 @@ int runReplay(const Config& config, const ReplayOptions& o) {
     if ((*localiser)->map().empty())
       log->warn("tags: no tag map (tags.map_file or the sequence's tagmap.csv): no tag fixes");
     tags::TagLocaliserCounters counters;
-    auto tag_fixes = tagFixesOfSequence(*reader, **localiser, &counters);
+    auto tag_fixes = tagFixesOfSequence(*reader, **localiser, &counters,
+                                        o.debug_video.empty() ? nullptr : &tag_views);
     if (!tag_fixes) {
       std::fprintf(stderr, "trainmouse replay: %s\n", tag_fixes.error().message.c_str());
       return kExitBadInput;
@@ -687,6 +700,8 @@ int runReplay(const Config& config, const ReplayOptions& o) {
   std::vector<ReplayFrame> frames;
   frames.reserve(n);
   std::size_t next_fix = 0;
+  std::size_t next_tag_view = 0;
+  TagDebug tag_shown;
   std::optional<Error> failure;
   auto r = csv.writeLine(replayCsvHeader());
   if (!r) failure = r.error();
@@ -742,7 +757,32 @@ int runReplay(const Config& config, const ReplayOptions& o) {
                                        static_cast<float>(out.sfm.epipole_px.y() + K[5]));
         sfm_shown = &sfm_view;
       }
-      if (auto w = video->add(*image, *step, out, fix_note, sfm_shown); !w) {
+      // The last tag frame with detections captured up to this track frame.
+      std::optional<std::size_t> newest;
+      while (next_tag_view < tag_views.size() && tag_views[next_tag_view].t_ns <= entries[i].t_ns)
+        newest = next_tag_view++;
+      if (newest) {
+        const TagFrameDetections& seen = tag_views[*newest];
+        auto tag_image = reader->readFrame(SequenceCamera::Tags, seen.frame_index);
+        if (!tag_image) {
+          failure = tag_image.error();
+          break;
+        }
+        toDetectorImage(*tag_image, reader->info().tags ? reader->info().tags->bit_depth : 8,
+                        tag_shown.image);
+        tag_shown.frame_index = seen.frame_index;
+        tag_shown.tags.clear();
+        for (const auto& t : seen.tags) {
+          TagDebug::Tag shown{{}, t.id, t.fixed};
+          for (std::size_t k = 0; k < 4; ++k)
+            shown.corners[k] = cv::Point2f(static_cast<float>(t.corners[k].x()),
+                                           static_cast<float>(t.corners[k].y()));
+          tag_shown.tags.push_back(shown);
+        }
+      }
+      if (auto w = video->add(*image, *step, out, fix_note, sfm_shown,
+                              tag_shown.image.empty() ? nullptr : &tag_shown);
+          !w) {
         failure = w.error();
         break;
       }

@@ -100,7 +100,7 @@ std::size_t TagFixSource::estimate(const CameraFrame& frame, std::span<fusion::P
 
 Expected<std::vector<fusion::PositionFix>> tagFixesOfSequence(
     const SequenceReader& reader, tags::TagLocaliser& localiser,
-    tags::TagLocaliserCounters* counters) {
+    tags::TagLocaliserCounters* counters, std::vector<TagFrameDetections>* detections) {
   std::vector<fusion::PositionFix> fixes;
   const auto& frames = reader.frames(SequenceCamera::Tags);
   const int bit_depth = reader.info().tags ? reader.info().tags->bit_depth : 8;
@@ -112,6 +112,12 @@ Expected<std::vector<fusion::PositionFix>> tagFixesOfSequence(
     toDetectorImage(*img, bit_depth, gray);
     auto obs = localiser.locate(gray, frames[i].t_ns);
     if (!obs) return fail(fmt::format("tags/{}: {}", frames[i].file, obs.error().message));
+    if (detections && !obs->empty()) {
+      TagFrameDetections seen{i, frames[i].t_ns, {}};
+      for (const auto& o : *obs)
+        seen.tags.push_back({o.detection.corners, o.detection.id, o.fix.has_value()});
+      detections->push_back(std::move(seen));
+    }
     for (const auto& o : *obs) {
       if (o.fix) {
         fixes.push_back(toPositionFix(*o.fix, o.detection.id));

@@ -2,6 +2,9 @@
 // The tag camera's part of the product: the config turned into a TagLocaliser, and the
 // localiser seen by the tag thread (pipeline::TagFixEstimator) or run over a sequence's tag
 // frames by `trainmouse replay`.
+#include <Eigen/Core>
+#include <array>
+#include <cstdint>
 #include <filesystem>
 #include <memory>
 #include <mutex>
@@ -46,11 +49,24 @@ class TagFixSource final : public pipeline::TagFixEstimator {
   tags::TagLocaliserCounters counters_;
 };
 
+// What the detector saw in one tag frame, for the bench views (`replay --debug-video`).
+struct TagFrameDetections {
+  std::size_t frame_index = 0;  // into the sequence's tag frames
+  std::int64_t t_ns = 0;
+  struct Tag {
+    std::array<Eigen::Vector2d, 4> corners;  // full-frame pixels, the detector's order
+    int id = 0;
+    bool fixed = false;  // gave a position fix (else not in the map, or refused)
+  };
+  std::vector<Tag> tags;
+};
+
 // Fixes from every tag frame of a sequence, in capture order (what `trainmouse replay` feeds
-// the fusion). `log_unknown`: report tags that are not in the map, once each.
-Expected<std::vector<fusion::PositionFix>> tagFixesOfSequence(const SequenceReader& reader,
-                                                              tags::TagLocaliser& localiser,
-                                                              tags::TagLocaliserCounters* counters);
+// the fusion); tags that are not in the map are reported once each. `detections`, when given,
+// receives every tag frame with at least one detection.
+Expected<std::vector<fusion::PositionFix>> tagFixesOfSequence(
+    const SequenceReader& reader, tags::TagLocaliser& localiser,
+    tags::TagLocaliserCounters* counters, std::vector<TagFrameDetections>* detections = nullptr);
 
 fusion::PositionFix toPositionFix(const tags::TagFix& fix, int tag_id);
 

@@ -37,4 +37,8 @@ rm "$tmp/seq/track/000001.png"
 expect_fail 1 "track/frames.csv:3: file: 000001.png does not exist" -- "$bin" validate "$tmp/seq"
 sed -i '4s/^2,[0-9]*,/2,1000000000,/' "$tmp/seq2/track/frames.csv"
 expect_fail 1 "track/frames.csv:4: t_ns" -- "$bin" validate "$tmp/seq2"
+# A replay of a directory that is not there: neither a sequence nor a recording.
+expect_fail 2 "cameras.track.device: '$tmp/none' is neither a sequence directory nor a recording" -- \
+  "$bin" --config "$src/tests/integration/small-camera.yaml" run --replay "$tmp/none" --rate 0 \
+  --no-summary
 echo "PASS"

@@ -84,6 +84,11 @@ with tempfile.TemporaryDirectory() as tmp:
     check(read(f"{tmp}/rep.csv") == read(f"{tmp}/live.csv"),
           "replayed recording: CSV byte-identical to the recorded run's")
 
+    r = tm("replay", rec, "-o", f"{tmp}/refused.csv", "--quiet")
+    check(r.returncode == 2 and "is a recording, not a sequence directory" in r.stderr
+          and "trainmouse run --replay" in r.stderr,
+          f"replay of a recording is refused with the way to do it ({r.stderr.strip()[-200:]})")
+
     # 3.
     r = tm("convert", rec, f"{tmp}/seq2")
     check(r.returncode == 0, f"convert REC SEQ2 exits 0 ({r.stderr.strip()})")

@@ -63,6 +63,31 @@ with tempfile.TemporaryDirectory() as tmp:
     check(float(last["s_lower_m"]) <= float(gt["s_m"]) <= float(last["s_upper_m"]),
           "truth inside the reported bounds")
 
+    # The debug video: one frame per track frame, the CSV unchanged, and the tag inset (bottom
+    # right of the rectified panel) shows the detections, green for those that gave a fix.
+    r = run("replay", seq, "-o", f"{tmp}/video.csv", "--debug-video", f"{tmp}/debug.avi",
+            "--quiet")
+    check(r.returncode == 0, "replay --debug-video: " + r.stderr.strip()[-200:])
+    check(open(f"{tmp}/video.csv", "rb").read() == open(f"{tmp}/replay.csv", "rb").read(),
+          "the debug video leaves the CSV as it was")
+    import cv2
+    import numpy as np
+    cap = cv2.VideoCapture(f"{tmp}/debug.avi")
+    video_frames, green_frames = 0, 0
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        video_frames += 1
+        if video_frames == 1:
+            check(img.shape == (608, 1280, 3), f"debug video frame size {img.shape}")
+        inset = img[512 - 205 - 6:512 - 6, 1280 - 256 - 6:1280 - 6].astype(int)
+        green = (inset[:, :, 1] > 150) & (inset[:, :, 0] < 130) & (inset[:, :, 2] < 130)
+        if np.count_nonzero(green) > 30:
+            green_frames += 1
+    check(video_frames == 60, f"debug video has one frame per track frame ({video_frames})")
+    check(green_frames >= 30, f"tag outlines of fixes drawn in {green_frames} of 60 frames")
+
     r = run("run", "--replay", seq, "--rate", "0", "-o", f"{tmp}/run.csv", "--can-log",
             f"{tmp}/run.log", "--no-summary")
     check(r.returncode == 0, "run --replay --rate 0: " + r.stderr.strip()[-200:])
