@@ -83,7 +83,7 @@ class RecordWriter {
  public:
   RecordWriter(pipeline::OutputQueue& queue, std::FILE* csv, std::optional<CandumpWriter> can)
       : queue_(queue), csv_(csv), can_(std::move(can)) {
-    thread_ = std::jthread([this](std::stop_token st) { run(st); });
+    thread_ = std::jthread([this](const std::stop_token& st) { run(st); });
   }
   // Drains what is queued, then stops.
   std::optional<std::string> finish() {
@@ -100,7 +100,7 @@ class RecordWriter {
   }
 
  private:
-  void run(std::stop_token stop) {
+  void run(const std::stop_token& stop) {
     while (true) {
       const auto* out = queue_.front();
       if (!out) {

@@ -57,7 +57,7 @@ std::string formatArray(std::span<const double> v) {
 class FramePrefetcher {
  public:
   FramePrefetcher(const SequenceReader& reader, std::size_t depth)
-      : reader_(reader), depth_(depth), thread_([this](std::stop_token st) { run(st); }) {}
+      : reader_(reader), depth_(depth), thread_([this](const std::stop_token& st) { run(st); }) {}
   FramePrefetcher(const FramePrefetcher&) = delete;
   FramePrefetcher& operator=(const FramePrefetcher&) = delete;
 
@@ -74,7 +74,7 @@ class FramePrefetcher {
   }
 
  private:
-  void run(std::stop_token stop) {
+  void run(const std::stop_token& stop) {
     const std::size_t n = reader_.frames(SequenceCamera::Track).size();
     for (std::size_t i = 0; i < n; ++i) {
       Expected<cv::Mat> image = reader_.readFrame(SequenceCamera::Track, i);

@@ -49,7 +49,7 @@ CameraAcquisition::~CameraAcquisition() {
 }
 
 void CameraAcquisition::start() {
-  thread_ = std::jthread([this](std::stop_token st) { run(st); });
+  thread_ = std::jthread([this](const std::stop_token& st) { run(st); });
 }
 
 void CameraAcquisition::stop() {
@@ -97,7 +97,7 @@ void CameraAcquisition::markLost() {
   channel_.wake();
 }
 
-void CameraAcquisition::run(std::stop_token stop) {
+void CameraAcquisition::run(const std::stop_token& stop) {
   auto log = logger("camera");
   if (const std::string problem = applyToCurrentThread(thread_settings_); !problem.empty()) {
     realtime_ok_.store(false, std::memory_order_release);

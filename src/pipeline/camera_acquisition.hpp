@@ -54,7 +54,7 @@ class CameraAcquisition {
   bool lossless() const { return lossless_; }
 
  private:
-  void run(std::stop_token stop);
+  void run(const std::stop_token& stop);
   void publishCounters();
   bool sleepUnlessStopped(const std::stop_token& stop, std::int64_t ns) const;
   void markLost();

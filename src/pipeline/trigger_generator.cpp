@@ -16,7 +16,7 @@ TriggerGenerator::~TriggerGenerator() {
 }
 
 void TriggerGenerator::start() {
-  thread_ = std::jthread([this](std::stop_token st) { run(st); });
+  thread_ = std::jthread([this](const std::stop_token& st) { run(st); });
 }
 
 void TriggerGenerator::stop() {
@@ -26,7 +26,7 @@ void TriggerGenerator::stop() {
   }
 }
 
-void TriggerGenerator::run(std::stop_token stop) {
+void TriggerGenerator::run(const std::stop_token& stop) {
   if (const std::string p = applyToCurrentThread(thread_settings_); !p.empty())
     logger("gpio")->warn("trigger thread: running without the configured real-time settings: {}",
                          p);

@@ -25,7 +25,7 @@ class TriggerGenerator {
   std::uint64_t overruns() const { return overruns_.load(std::memory_order_relaxed); }
 
  private:
-  void run(std::stop_token stop);
+  void run(const std::stop_token& stop);
 
   DigitalIo& io_;
   std::int64_t period_ns_;
