@@ -1,7 +1,6 @@
 #include "camera/replay/recording_source.hpp"
 
 #include <fmt/format.h>
-#include <time.h>
 
 #include <cmath>
 

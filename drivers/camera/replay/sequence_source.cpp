@@ -1,7 +1,6 @@
 #include "camera/replay/sequence_source.hpp"
 
 #include <fmt/format.h>
-#include <time.h>
 
 #include <algorithm>
 #include <cmath>

@@ -1,12 +1,12 @@
 #include "camera/v4l2/v4l2_camera.hpp"
 
-#include <errno.h>
 #include <fmt/format.h>
 #include <poll.h>
-#include <time.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
+#include <ctime>
 #include <optional>
 #include <span>
 #include <utility>

@@ -1,11 +1,12 @@
 #include "camera/v4l2/v4l2_device.hpp"
 
-#include <errno.h>
 #include <fcntl.h>
 #include <fmt/format.h>
-#include <string.h>
 #include <sys/ioctl.h>
 #include <sys/stat.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include "camera/v4l2/v4l2_formats.hpp"
 
