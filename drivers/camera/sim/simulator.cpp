@@ -18,14 +18,14 @@ constexpr std::int64_t kStartNs = 1'000'000'000;  // capture clock at frame 0
 }  // namespace
 
 TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
-                                 const TrackSimulationOptions& options, cv::Mat texture)
+                                 const TrackSimulationOptions& options, const cv::Mat& texture)
     : config_(config),
       options_(options),
       camera_(config.track.model),
       motion_(std::move(scenario), config.simulator, options.seed, options.suspension),
       scenario_(motion_.scenario()),
       alignment_(motion_.alignment()),
-      bed_(std::move(texture), options.seed,
+      bed_(texture, options.seed,
            TrackBedParams{config.track_gauge_m, config.simulator.texture_m_per_px,
                           options.vary_tiles, options.sleepers, options.rails, 0.6, 0.26, 2.6,
                           0.072, scenario_.light_zones, scenario_.low_texture}),
@@ -55,7 +55,7 @@ Expected<std::unique_ptr<TrackSimulation>> TrackSimulation::create(
   if (config.simulator.supersampling < 4)
     return fail("simulator.supersampling: must be >= 4 for area-correct anti-aliasing");
   return std::unique_ptr<TrackSimulation>(
-      new TrackSimulation(config, std::move(scenario), options, std::move(texture)));
+      new TrackSimulation(config, std::move(scenario), options, texture));
 }
 
 SequenceInfo TrackSimulation::sequenceInfo() const {

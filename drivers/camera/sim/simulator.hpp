@@ -83,7 +83,7 @@ class TrackSimulation {
 
  private:
   TrackSimulation(const Config& config, Scenario scenario, const TrackSimulationOptions& options,
-                  cv::Mat texture);
+                  const cv::Mat& texture);
   Config config_;
   TrackSimulationOptions options_;
   CameraModel camera_;

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -167,8 +168,10 @@ MipTexture::MipTexture(const cv::Mat& grey01) : size_(grey01.cols) {
       const float* a0 = a.ptr<float>(2 * y);
       const float* a1 = a.ptr<float>(2 * y + 1);
       float* o = b.ptr<float>(y);
-      for (int x = 0; x < b.cols; ++x)
-        o[x] = 0.25f * (a0[2 * x] + a0[2 * x + 1] + a1[2 * x] + a1[2 * x + 1]);
+      for (int x = 0; x < b.cols; ++x) {
+        const std::ptrdiff_t i = std::ptrdiff_t{2} * x;
+        o[x] = 0.25f * (a0[i] + a0[i + 1] + a1[i] + a1[i + 1]);
+      }
     }
     levels_.push_back(b);
   }
@@ -219,11 +222,8 @@ namespace {
 // small), by Sterbenz' lemma; ties and anything doubtful go to std::remainder.
 class CellRemainder {
  public:
-  explicit CellRemainder(double c) : c_(c), inv_(1.0 / c), half_(0.5 * c) {
-    const double split = c * 134217729.0;  // 2^27 + 1, Veltkamp
-    hi_ = split - (split - c);
-    lo_ = c - hi_;
-  }
+  explicit CellRemainder(double c)
+      : c_(c), inv_(1.0 / c), half_(0.5 * c), hi_(veltkampHigh(c)), lo_(c - hi_) {}
   double operator()(double x) const {
     const double qf = x * inv_;
     if (std::abs(qf) < 1024.0) {
@@ -239,7 +239,12 @@ class CellRemainder {
   }
 
  private:
-  double c_, inv_, half_, hi_ = 0.0, lo_ = 0.0;
+  static double veltkampHigh(double c) {
+    const double split = c * 134217729.0;  // 2^27 + 1, Veltkamp
+    return split - (split - c);
+  }
+
+  double c_, inv_, half_, hi_, lo_;  // hi_ before lo_: lo_ is initialised from it
 };
 }  // namespace
 
@@ -340,7 +345,7 @@ Expected<cv::Mat> loadTextureImage(const std::filesystem::path& file) {
   return out;
 }
 
-TrackBed::TrackBed(cv::Mat texture01, std::uint64_t seed, TrackBedParams params)
+TrackBed::TrackBed(const cv::Mat& texture01, std::uint64_t seed, TrackBedParams params)
     : texture_(texture01),
       tile_key_(streamKey(seed, Stream::TileTransform)),
       params_(std::move(params)),

@@ -92,7 +92,7 @@ inline double mipLog2(double x) {
 // sample's footprint.
 class TrackBed {
  public:
-  TrackBed(cv::Mat texture01, std::uint64_t seed, TrackBedParams params);
+  TrackBed(const cv::Mat& texture01, std::uint64_t seed, TrackBedParams params);
   Footprint footprint(double ws, double wd) const {
     const double texels = (ws > wd ? ws : wd) / params_.texture_m_per_px;
     return {ws, wd, texels > 1.0 ? mipLog2(texels) : 0.0};
