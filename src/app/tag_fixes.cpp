@@ -103,7 +103,8 @@ Expected<std::vector<fusion::PositionFix>> tagFixesOfSequence(
     tags::TagLocaliserCounters* counters) {
   std::vector<fusion::PositionFix> fixes;
   const auto& frames = reader.frames(SequenceCamera::Tags);
-  const int bit_depth = reader.info().tags ? reader.info().tags->bit_depth : 8;
+  const auto& tag_camera = reader.info().tags;
+  const int bit_depth = tag_camera ? tag_camera->bit_depth : 8;
   std::set<std::pair<std::string, int>> unknown;
   cv::Mat gray;
   for (std::size_t i = 0; i < frames.size(); ++i) {

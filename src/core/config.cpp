@@ -99,7 +99,9 @@ CameraConfig readCamera(YamlMap m, bool model_required) {
     std::vector<std::string_view> names;
     for (const PixelFormat f : kPixelFormats) names.push_back(pixelFormatName(f));
     c.pixel_format = m.choice("pixel_format", names);
-    const PixelFormat f = *parsePixelFormat(c.pixel_format);
+    const std::optional<PixelFormat> parsed = parsePixelFormat(c.pixel_format);
+    if (!parsed) m.fail("pixel_format", fmt::format("unknown pixel format '{}'", c.pixel_format));
+    const PixelFormat f = *parsed;
     if (pixelFormatBits(f) != c.model.bit_depth)
       m.fail("pixel_format", fmt::format("{} carries {} bits but bit_depth is {}", c.pixel_format,
                                          pixelFormatBits(f), c.model.bit_depth));

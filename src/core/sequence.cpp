@@ -221,10 +221,11 @@ Expected<std::vector<FrameEntry>> readFramesCsv(const fs::path& cam_dir, bool al
     if (exposure_col) {
       auto v = csvOptionalNumber(file, line, "exposure_us", f[*exposure_col]);
       if (!v) return std::unexpected(v.error());
-      if (*v && **v < 0.0)
+      const std::optional<double> exposure = *v;
+      if (exposure && *exposure < 0.0)
         return fail(
             at(file, line, "exposure_us", fmt::format("must be >= 0, got {}", f[*exposure_col])));
-      e.exposure_us = *v;
+      e.exposure_us = exposure;
     }
     if (gain_col) {
       auto v = csvOptionalNumber(file, line, "gain_db", f[*gain_col]);
@@ -873,7 +874,7 @@ Expected<SequenceSummary> validateSequence(const fs::path& dir) {
       s.gt_speed_max_mps = std::max(s.gt_speed_max_mps, row.v_mps);
     }
   }
-  if (r.tagMap()) s.tags_in_map = r.tagMap()->size();
+  if (const auto& map = r.tagMap()) s.tags_in_map = map->size();
   return s;
 }
 
