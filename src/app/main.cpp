@@ -153,7 +153,7 @@ int runRecord(const GlobalOptions& g, app::RecordOptions o) {
   auto cfg = loadConfigAndLogging(g);
   if (!cfg) return kExitBadInput;
   o.config_file = g.config_file;
-  return app::runRecord(std::move(*cfg), o);
+  return app::runRecord(*cfg, o);
 }
 
 int runConvert(const GlobalOptions& g, app::ConvertOptions o) {

@@ -1,12 +1,12 @@
 #include "app/recording_tools.hpp"
 
 #include <fmt/format.h>
-#include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <cerrno>
+#include <csignal>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
@@ -60,7 +60,7 @@ Expected<std::optional<PixelFormat>> parseStorage(const std::string& s) {
   const auto f = parsePixelFormat(s);
   if (!f || !recording::isStorageFormat(*f))
     return fail(fmt::format("--storage: '{}' is not mono8, mono16, mono10p or mono12p", s));
-  return std::optional<PixelFormat>(*f);
+  return f;
 }
 
 // recording -> sequence directory.
@@ -76,11 +76,12 @@ int recordingToSequence(const ConvertOptions& o) {
   if (!reader->endNote().empty())
     std::fprintf(stderr, "trainmouse convert: %s: %s\n", reader->name().c_str(),
                  reader->endNote().c_str());
-  if (!reader->calibration()) {
+  const std::optional<SequenceInfo>& calibration = reader->calibration();
+  if (!calibration) {
     std::fprintf(stderr, "trainmouse convert: %s: no calibration record\n", reader->name().c_str());
     return kExitBadInput;
   }
-  const SequenceInfo& info = *reader->calibration();
+  const SequenceInfo& info = *calibration;
   auto writer = SequenceWriter::create(o.out, info);
   if (!writer) {
     std::fprintf(stderr, "trainmouse convert: %s\n", writer.error().message.c_str());
@@ -263,7 +264,7 @@ int runConvert(const Config& config, const ConvertOptions& o) {
   return kExitBadInput;
 }
 
-int runRecord(Config config, const RecordOptions& o) {
+int runRecord(const Config& config, const RecordOptions& o) {
   auto log = logger("app");
   sigset_t signals;
   sigemptyset(&signals);
@@ -402,19 +403,20 @@ int runReport(const ReportOptions& o) {
   std::vector<std::string> args{"/usr/bin/python3", script.string(), o.csv.string(), "--out",
                                 o.out.string()};
   if (!o.truth.empty()) {
-    args.push_back("--truth");
+    args.emplace_back("--truth");
     args.push_back(o.truth.string());
   }
   for (const auto& [flag, path] : {std::pair{"--fixes", o.fixes}, {"--timings", o.timings}})
     if (!path.empty()) {
-      args.push_back(flag);
+      args.emplace_back(flag);
       args.push_back(path.string());
     }
   if (!o.title.empty()) {
-    args.push_back("--title");
+    args.emplace_back("--title");
     args.push_back(o.title);
   }
   std::vector<char*> argv;
+  argv.reserve(args.size() + 1);
   for (auto& a : args) argv.push_back(a.data());
   argv.push_back(nullptr);
   std::fflush(stdout);

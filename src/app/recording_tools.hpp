@@ -19,7 +19,7 @@ struct RecordOptions {
   double duration_s = 0.0;  // 0: until SIGINT/SIGTERM or the end of a replay source
   std::uint64_t max_frames = 0;  // track frames; 0: no limit
 };
-int runRecord(Config config, const RecordOptions& o);
+int runRecord(const Config& config, const RecordOptions& o);
 
 struct ConvertOptions {
   std::filesystem::path config_file;  // recorded into a recording made from a sequence
