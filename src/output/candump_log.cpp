@@ -63,14 +63,13 @@ Expected<std::string> formatCandumpLine(const CanFrame& frame, std::int64_t t_ns
   char head[64];
   const auto seconds = static_cast<long long>(t_ns / kNsPerS);
   const auto micros = static_cast<long long>((t_ns % kNsPerS) / kNsPerUs);
-  const int name_length = static_cast<int>(interface.size());
+  char name[kMaxInterfaceName + 1] = {};  // validInterface() bounds the length
+  interface.copy(name, interface.size());
   const auto id = static_cast<unsigned>(frame.id);
   if (frame.extended)
-    std::snprintf(head, sizeof head, "(%010lld.%06lld) %.*s %08X#", seconds, micros, name_length,
-                  interface.data(), id);
+    std::snprintf(head, sizeof head, "(%010lld.%06lld) %s %08X#", seconds, micros, name, id);
   else
-    std::snprintf(head, sizeof head, "(%010lld.%06lld) %.*s %03X#", seconds, micros, name_length,
-                  interface.data(), id);
+    std::snprintf(head, sizeof head, "(%010lld.%06lld) %s %03X#", seconds, micros, name, id);
   std::string line(head);
   if (frame.fd) line += "#0";
   static constexpr char kHex[] = "0123456789ABCDEF";
