@@ -105,7 +105,8 @@ std::optional<Eigen::Matrix<double, 6, 6>> poseCovariance(const TagPose& pose,
     Eigen::Matrix<double, 8, 1> u;
     const Eigen::Matrix3d R = pose.R_ct * expSo3(x.head<3>());
     const Eigen::Vector3d t = pose.t_ct + x.tail<3>();
-    for (int i = 0; i < 4; ++i) u.segment<2>(2 * i) = projectToPixel(cam, R * X[i] + t);
+    for (int i = 0; i < 4; ++i)
+      u.segment<2>(Eigen::Index{2} * i) = projectToPixel(cam, R * X[i] + t);
     return u;
   };
   // Central differences: steps small against the pose, large against rounding.
