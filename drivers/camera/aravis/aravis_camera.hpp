@@ -42,7 +42,10 @@
 #include "core/pixel_format.hpp"
 
 // The same types as Aravis's own typedefs (G_DECLARE_*_TYPE): users of this header need no glib.
+// The tags are Aravis's, so they must be spelt as it spells them.
+// NOLINTNEXTLINE(bugprone-reserved-identifier): Aravis's own struct tag, not a name of ours
 using ArvCamera = struct _ArvCamera;
+// NOLINTNEXTLINE(bugprone-reserved-identifier): Aravis's own struct tag, not a name of ours
 using ArvStream = struct _ArvStream;
 
 namespace trainmouse {
