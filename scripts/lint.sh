@@ -4,8 +4,8 @@
 #   cppcheck with the categories below; suppressions are inline, each with its reason.
 #   scripts/lint.sh [--cppcheck-only] [BUILD_DIR]   default build/release (scripts/test.sh
 #                                                   configures it)
-# CI runs --cppcheck-only for now: clang-tidy still has findings in the existing code (issue 10
-# stays open until they are fixed; the list: scripts/lint.sh, then build/release/clang-tidy.log).
+# CI runs both (scripts/test.sh --with-lint); --cppcheck-only is the quick look (22 s against
+# clang-tidy's ~20 CPU minutes).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tidy=1

@@ -6,8 +6,8 @@
 #   scripts/test.sh --with-tsan   also the multi-threaded tests under ThreadSanitizer
 #   scripts/test.sh --no-vm       without the integration VM stage (scripts/vm/run.sh: vcan,
 #                                 gpio-sim, v4l2loopback in a qemu VM; on by default)
-#   scripts/test.sh --with-lint   also cppcheck over src/ and drivers/ (scripts/lint.sh
-#                                 --cppcheck-only), zero findings
+#   scripts/test.sh --with-lint   also cppcheck and clang-tidy over src/ and drivers/
+#                                 (scripts/lint.sh), zero findings
 #   scripts/test.sh --with-fuzz   also every libFuzzer target for a bounded time (scripts/fuzz.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,8 +38,8 @@ stage "release tests"
 ctest --preset release -j "$jobs"
 
 if [ "$lint" = 1 ]; then
-  stage "static analysis (cppcheck; clang-tidy is not a gate yet: scripts/lint.sh)"
-  scripts/lint.sh --cppcheck-only build/release
+  stage "static analysis (scripts/lint.sh: cppcheck, clang-tidy)"
+  scripts/lint.sh build/release
 fi
 
 if [ "$fuzz" = 1 ]; then
