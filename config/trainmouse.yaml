@@ -160,6 +160,11 @@ sfm:
                            # near-degenerate rotation/translation split apart
   point_sigma_px: 0.3      # floor of the end-point error used for the covariance, pixels
                            # (0.001 .. 10)
+  ground_tolerance_px: 1.0 # a match on the ground also constrains the position along its
+                           # epipolar line through the known ground plane (mount height and
+                           # pitch, the correlator's travel); kept within this many pixels of it
+                           # (0 .. 50; 0: epipolar residual only, the ground's yaw is then
+                           # nearly degenerate)
   fuse_heading: false      # true: the SfM's yaw since its keyframe updates the fusion's heading
                            # (gated; degraded bits 2/3 when missing or rejected). Off by default:
                            # on curves the SfM still under-reads the yaw (bench_sfm), and the

@@ -277,6 +277,8 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.direction_prior_sigma_rad = m.number("direction_prior_sigma_rad", p.direction_prior_sigma_rad,
                                            Range::closed(1e-6, 1.0));
     p.point_sigma_px = m.number("point_sigma_px", p.point_sigma_px, Range::closed(0.001, 10.0));
+    p.ground_tolerance_px =
+        m.number("ground_tolerance_px", p.ground_tolerance_px, Range::closed(0.0, 50.0));
     p.fuse_heading = m.boolean("fuse_heading", p.fuse_heading);
     m.finish();
   }

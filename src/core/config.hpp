@@ -77,6 +77,7 @@ struct SfmParams {
   int gn_iterations = 8;               // Gauss-Newton iterations per pass
   double direction_prior_sigma_rad = 0.02;  // weight of the correlator's direction of motion
   double point_sigma_px = 0.3;              // floor of the end-point error for the covariance
+  double ground_tolerance_px = 1.0;         // ground-plane transfer residual kept within; 0: unused
   bool fuse_heading = false;                // feed the SfM's yaw into the fusion's heading
 };
 

@@ -20,6 +20,9 @@ constexpr double kMinDepthOffGround =
     2.0;  // m: the nearest structure a ray above the ground reaches
 constexpr double kMaxRotationChange = 0.1;  // rad from the prediction: beyond, diverged
 constexpr double kMinFlowForEpipole = 0.5;  // px: shorter lines have no direction
+// The correlator's travel as the ground transfer's scale, loosely (relative, 1 sigma): the
+// ground's own matches refine it.
+constexpr double kScalePriorSigma = 0.05;
 
 Eigen::Matrix3d skew(const Eigen::Vector3d& v) {
   Eigen::Matrix3d m;
@@ -79,6 +82,45 @@ bool epipolarResidual(const Eigen::Vector2d& start, const Eigen::Vector2d& end,
   return true;
 }
 
+// Along the epipolar line, where the epipolar residual is blind: the compensated end point's
+// distance in pixels from where the keyframe's ground plane puts the start point after the
+// travel scale * T (T unit), and its derivatives by w, T and the scale (the line's direction
+// held fixed). Positive: a longer flow than the ground's (structure in front of it); negative:
+// a point behind the ground, which no static point below the horizon is. False when the start
+// ray does not meet the ground ahead.
+bool groundResidual(const Eigen::Vector2d& start, const Eigen::Vector2d& end,
+                    const Eigen::Matrix3d& Rct, const Eigen::Vector3d& T, double scale,
+                    const MotionPrediction& p, double f, double& a, Eigen::Matrix<double, 1, 3>* dw,
+                    Eigen::Matrix<double, 1, 3>* dT, double* ds) {
+  const Eigen::Vector3d xs(start.x(), start.y(), 1.0);
+  const double g = p.ground_up.dot(xs);
+  if (g >= -1e-6) return false;
+  const Eigen::Vector3d Y = (p.height_m / -g) * xs - scale * T;
+  if (Y.z() <= 1e-6) return false;
+  const Eigen::Vector3d xe(end.x(), end.y(), 1.0);
+  const Eigen::Vector3d m = Rct * xe;
+  if (m.z() <= 1e-9) return false;
+  const Eigen::Vector3d l = xs.cross(T);
+  const double L = std::hypot(l.x(), l.y());
+  if (L <= 1e-12) return false;
+  const Eigen::Vector2d q = m.head<2>() / m.z(), qp = Y.head<2>() / Y.z();
+  // Oriented along the ground's flow: a < 0 is a point seen through the ground.
+  Eigen::RowVector2d u(l.y() / L, -l.x() / L);
+  if (u.dot(qp - start) < 0.0) u = -u;
+  a = f * u.dot(q - qp);
+  if (dw) {
+    Eigen::Matrix<double, 2, 3> Pq;
+    Pq << 1.0, 0.0, -q.x(), 0.0, 1.0, -q.y();
+    *dw = (f / m.z()) * u * Pq * Rct * skew(xe);
+  }
+  Eigen::Matrix<double, 2, 3> Py;
+  Py << 1.0, 0.0, -qp.x(), 0.0, 1.0, -qp.y();
+  const Eigen::RowVector3d uPy = (f / Y.z()) * u * Py;
+  if (dT) *dT = scale * uPy;
+  if (ds) *ds = uPy.dot(T);
+  return true;
+}
+
 }  // namespace
 
 Expected<MotionEstimator> MotionEstimator::create(const CameraModel& camera,
@@ -130,6 +172,9 @@ const MotionEstimate& MotionEstimator::estimate(const FeatureSet& kf, const cv::
     if (!refine(kf_gray, cur_gray, kf.points[static_cast<std::size_t>(m.kf)], px)) continue;
     m.end_px = px;
     m.end = pixelToNormalised(camera_, px);
+    if (behindGround(m, prediction.R.transpose(), prediction.T / baseline, baseline, prediction,
+                     params_.coarse_tolerance_px))
+      continue;
     first_[n++] = m;
   }
   first_.resize(n);
@@ -139,17 +184,26 @@ const MotionEstimate& MotionEstimator::estimate(const FeatureSet& kf, const cv::
     out_.status = "too few matches";
     return out_;
   }
-  const Eigen::Vector3d prior = prediction.T / baseline;
   Eigen::Matrix3d R = prediction.R;
-  Eigen::Vector3d T = prior;
-  Eigen::Matrix<double, 5, 5> normal;
-  out_.iterations = solve(first_, prior, true, R, T, normal);
-  // The final filter around the estimated epipolar geometry, then plain least squares.
+  Eigen::Vector3d T = prediction.T / baseline;
+  double scale = baseline;
+  Normal normal;
+  out_.iterations = solve(first_, prediction, true, R, T, scale, normal);
+  // The final filter around the estimated epipolar geometry, then plain least squares; the
+  // ground's transfer only for the matches that lie on the ground.
   const Eigen::Matrix3d Rt = R.transpose();
-  for (const Match& m : first_) {
+  for (Match m : first_) {
     double r = 0.0;
     if (!epipolarResidual(m.start, m.end, Rt, T, f_, r, nullptr, nullptr)) continue;
-    if (std::abs(r) <= params_.epipole_tolerance_px) final_.push_back(m);
+    if (std::abs(r) > params_.epipole_tolerance_px) continue;
+    if (behindGround(m, Rt, T, scale, prediction, params_.ground_tolerance_px)) continue;
+    double a = 0.0;
+    m.ground = params_.ground_tolerance_px > 0.0 &&
+               groundResidual(m.start, m.end, Rt, T, scale, prediction, f_, a, nullptr, nullptr,
+                              nullptr) &&
+               std::abs(a) <= params_.ground_tolerance_px;
+    out_.ground += m.ground ? 1 : 0;
+    final_.push_back(m);
   }
   out_.kept = static_cast<int>(final_.size());
   out_.rejected = out_.candidates - out_.kept;
@@ -157,9 +211,10 @@ const MotionEstimate& MotionEstimator::estimate(const FeatureSet& kf, const cv::
     out_.status = "too few matches near the epipole";
     return out_;
   }
-  out_.iterations += solve(final_, prior, false, R, T, normal);
+  out_.iterations += solve(final_, prediction, false, R, T, scale, normal);
   out_.R = R;
   out_.direction = T;
+  out_.scale_m = scale;
   const Eigen::AngleAxisd change(R * prediction.R.transpose());
   if (!R.allFinite() || !T.allFinite() || std::abs(change.angle()) > kMaxRotationChange) {
     out_.status = "diverged";
@@ -167,6 +222,15 @@ const MotionEstimate& MotionEstimator::estimate(const FeatureSet& kf, const cv::
   }
   finish(prediction, normal);
   return out_;
+}
+
+bool MotionEstimator::behindGround(const Match& m, const Eigen::Matrix3d& Rt,
+                                   const Eigen::Vector3d& T, double scale,
+                                   const MotionPrediction& p, double tolerance_px) const {
+  if (!(params_.ground_tolerance_px > 0.0)) return false;
+  double a = 0.0;
+  return groundResidual(m.start, m.end, Rt, T, scale, p, f_, a, nullptr, nullptr, nullptr) &&
+         a < -tolerance_px;
 }
 
 void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& cur,
@@ -395,16 +459,20 @@ bool MotionEstimator::refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, co
   return true;
 }
 
-int MotionEstimator::solve(std::vector<Match>& set, const Eigen::Vector3d& prior_direction,
-                           bool robust, Eigen::Matrix3d& R, Eigen::Vector3d& T,
-                           Eigen::Matrix<double, 5, 5>& normal) const {
-  using Vector5 = Eigen::Matrix<double, 5, 1>;
+int MotionEstimator::solve(std::vector<Match>& set, const MotionPrediction& p, bool robust,
+                           Eigen::Matrix3d& R, Eigen::Vector3d& T, double& scale,
+                           Normal& normal) const {
+  using Vector6 = Eigen::Matrix<double, 6, 1>;
   const double inv_var = 1.0 / (params_.point_sigma_px * params_.point_sigma_px);
   const double inv_var_dir =
       1.0 / (params_.direction_prior_sigma_rad * params_.direction_prior_sigma_rad);
   const double c = 0.5 * params_.coarse_tolerance_px;  // Cauchy scale
+  const double baseline = p.T.norm();
+  const double inv_var_scale = 1.0 / (kScalePriorSigma * kScalePriorSigma * baseline * baseline);
+  const bool use_ground = params_.ground_tolerance_px > 0.0;
+  const double c_ground = std::max(params_.ground_tolerance_px, c);
   Eigen::Vector3d p1, p2;
-  tangentBasis(prior_direction, p1, p2);
+  tangentBasis(p.T / baseline, p1, p2);
   int it = 0;
   for (; it < params_.gn_iterations; ++it) {
     Eigen::Vector3d b1, b2;
@@ -413,7 +481,7 @@ int MotionEstimator::solve(std::vector<Match>& set, const Eigen::Vector3d& prior
     B << b1, b2;
     const Eigen::Matrix3d Rt = R.transpose();
     normal.setZero();
-    Vector5 g = Vector5::Zero();
+    Vector6 g = Vector6::Zero();
     for (Match& m : set) {
       double r = 0.0;
       Eigen::Matrix<double, 1, 3> dw, dT;
@@ -421,13 +489,25 @@ int MotionEstimator::solve(std::vector<Match>& set, const Eigen::Vector3d& prior
         m.weight = 0.0;
         continue;
       }
-      Eigen::Matrix<double, 1, 5> J;
-      J << dw, dT * B;
+      Eigen::Matrix<double, 1, 6> J;
+      J << dw, dT * B, 0.0;
       m.residual_px = r;
       m.weight = robust ? 1.0 / (1.0 + (r / c) * (r / c)) : 1.0;
       const double w = m.weight * inv_var;
       normal.noalias() += w * J.transpose() * J;
       g.noalias() += w * J.transpose() * r;
+      // Along the epipolar line, where the epipolar residual says nothing: the ground plane's
+      // transfer (robust, so that structure in front of the ground falls out).
+      if (!use_ground || (!robust && !m.ground)) continue;
+      double a = 0.0, da_ds = 0.0;
+      Eigen::Matrix<double, 1, 3> da_dw, da_dT;
+      if (!groundResidual(m.start, m.end, Rt, T, scale, p, f_, a, &da_dw, &da_dT, &da_ds)) continue;
+      Eigen::Matrix<double, 1, 6> Ja;
+      Ja << da_dw, da_dT * B, da_ds;
+      m.ground_px = a;
+      const double wa = (robust ? 1.0 / (1.0 + (a / c_ground) * (a / c_ground)) : 1.0) * inv_var;
+      normal.noalias() += wa * Ja.transpose() * Ja;
+      g.noalias() += wa * Ja.transpose() * a;
     }
     // The correlator's direction of motion as a prior on T's two free components.
     const Eigen::Vector2d rp(p1.dot(T), p2.dot(T));
@@ -435,13 +515,17 @@ int MotionEstimator::solve(std::vector<Match>& set, const Eigen::Vector3d& prior
     Jp << p1.dot(b1), p1.dot(b2), p2.dot(b1), p2.dot(b2);
     normal.block<2, 2>(3, 3).noalias() += inv_var_dir * Jp.transpose() * Jp;
     g.segment<2>(3).noalias() += inv_var_dir * Jp.transpose() * rp;
-    const Eigen::LDLT<Eigen::Matrix<double, 5, 5>> ldlt(normal);
+    // And its travel, loosely, as the scale of the ground's transfer.
+    normal(5, 5) += inv_var_scale;
+    g(5) += inv_var_scale * (scale - baseline);
+    const Eigen::LDLT<Normal> ldlt(normal);
     if (ldlt.info() != Eigen::Success || !ldlt.isPositive()) break;
-    const Vector5 step = -ldlt.solve(g);
+    const Vector6 step = -ldlt.solve(g);
     if (!step.allFinite()) break;
     R = expRotation(step.head<3>()) * R;
-    T = (T + B * step.tail<2>()).normalized();
-    if (step.squaredNorm() < 1e-20) {
+    T = (T + B * step.segment<2>(3)).normalized();
+    scale += step(5);
+    if (step.head<5>().squaredNorm() + (step(5) / baseline) * (step(5) / baseline) < 1e-20) {
       ++it;
       break;
     }
@@ -449,7 +533,7 @@ int MotionEstimator::solve(std::vector<Match>& set, const Eigen::Vector3d& prior
   return it;
 }
 
-void MotionEstimator::finish(const MotionPrediction& p, const Eigen::Matrix<double, 5, 5>& normal) {
+void MotionEstimator::finish(const MotionPrediction& p, const Normal& normal) {
   const Eigen::Matrix3d Rt = out_.R.transpose();
   double sum2 = 0.0;
   int used = 0;
@@ -515,12 +599,12 @@ void MotionEstimator::finish(const MotionPrediction& p, const Eigen::Matrix<doub
   // assumed end-point error (never narrowed below it).
   const double scale =
       std::max(1.0, out_.rms_px * out_.rms_px / (params_.point_sigma_px * params_.point_sigma_px));
-  const Eigen::LDLT<Eigen::Matrix<double, 5, 5>> n5(normal);
-  if (n5.info() != Eigen::Success || !n5.isPositive()) {
+  const Eigen::LDLT<Normal> n6(normal);
+  if (n6.info() != Eigen::Success || !n6.isPositive()) {
     out_.status = "rotation not determined";
     return;
   }
-  const Eigen::Matrix<double, 5, 5> cov = n5.solve(Eigen::Matrix<double, 5, 5>::Identity());
+  const Normal cov = n6.solve(Normal::Identity());
   out_.rotation_cov = scale * cov.topLeftCorner<3, 3>();
   if (!out_.rotation_cov.allFinite() || !out_.epipole_cov_px2.allFinite()) {
     out_.status = "covariance not finite";

@@ -14,6 +14,16 @@
 // 4. Gauss-Newton (Eigen) on rotation and translation direction, started from the prediction,
 //    with Cauchy weights; then only matches within epipole_tolerance_px of the estimated
 //    epipolar lines are kept and the estimate is repeated as plain least squares.
+//    The ground plane is known (normal and height from the mount, travel from the
+//    correlator), which fixes the position along each epipolar line too (homography
+//    R - T n^T / d), where the epipolar residual is blind: a second residual for matches whose
+//    start ray meets the ground, robust in the first pass (structure in front of the ground
+//    falls out), kept in the final pass within ground_tolerance_px; the travel's scale is a
+//    sixth unknown with a loose prior at the correlator's. And a match whose end point falls
+//    short of the ground's (a point behind the ground) is dropped: on a curve of constant
+//    radius the rails' image stands still, and corners on the rails' edges matched in place
+//    passed the epipolar test within the first pass's tolerance and pulled the yaw towards
+//    none (issue 8: the curve's under-read yaw).
 // 5. The epipole by the paper's pseudo-inverse on the rotation-compensated flow lines, and the
 //    covariances from how far the lines miss it (paper's P) and from the normal equations.
 //
@@ -67,6 +77,8 @@ struct MotionEstimate {
   double mean_flow_px = 0.0;  // mean length of the compensated flow lines
   double max_miss_px = 0.0;   // largest miss distance at the epipole
   int iterations = 0;
+  int ground = 0;        // kept matches whose transfer by the ground plane fits
+  double scale_m = 0.0;  // the travel the ground's transfer gave (the correlator's without it)
 };
 
 struct Match {
@@ -78,6 +90,8 @@ struct Match {
   Eigen::Vector2d end_px{0, 0};
   double weight = 1.0;
   double residual_px = 0.0;
+  double ground_px = 0.0;  // along the epipolar line, from the ground plane's transfer
+  bool ground = false;     // the final pass uses the ground's transfer for it
 };
 
 class MotionEstimator {
@@ -106,11 +120,19 @@ class MotionEstimator {
   void chooseFirstPass(const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p);
   bool refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, const Feature& start,
               Eigen::Vector2d& end_px) const;
-  // Gauss-Newton from (R, T); robust: Cauchy weights. Returns the normal matrix of the last
-  // iteration (5x5: rotation, two direction components).
-  int solve(std::vector<Match>& set, const Eigen::Vector3d& prior_direction, bool robust,
-            Eigen::Matrix3d& R, Eigen::Vector3d& T, Eigen::Matrix<double, 5, 5>& normal) const;
-  void finish(const MotionPrediction& p, const Eigen::Matrix<double, 5, 5>& normal);
+  // Rotation, two direction components, the travel's scale.
+  using Normal = Eigen::Matrix<double, 6, 6>;
+  // Gauss-Newton from (R, T, scale); robust: Cauchy weights, and every match whose start ray
+  // meets the ground gets the ground's transfer residual; else only those marked ground.
+  // Returns the iterations; normal: the normal matrix of the last one.
+  int solve(std::vector<Match>& set, const MotionPrediction& p, bool robust, Eigen::Matrix3d& R,
+            Eigen::Vector3d& T, double& scale, Normal& normal) const;
+  void finish(const MotionPrediction& p, const Normal& normal);
+  // The match's end point lies short of where the ground would put it by more than the
+  // tolerance: seen through the ground, so not a static point. On a curve the rails' image
+  // does not move, and a corner on a rail's edge matched in place votes for no turn at all.
+  bool behindGround(const Match& m, const Eigen::Matrix3d& Rt, const Eigen::Vector3d& T,
+                    double scale, const MotionPrediction& p, double tolerance_px) const;
 
   CameraModel camera_;
   SfmParams params_;

@@ -8,7 +8,10 @@
 //      how many pairs gave differing results, for the SfM module and for the baseline.
 //
 //   bench_sfm [--scenarios=curve-r800,passing-train] [--seconds=N] [--config=FILE] [--rate=HZ]
-//             [--timing-config=FILE] [--timing-frames=N]
+//             [--timing-config=FILE] [--timing-frames=N] [--prior-sigma=RAD]
+//             [--start=S] (the accuracy runs begin S seconds into each scenario)
+//   bench_sfm --feature-timing=N   (feature extraction alone, N times on one 1280x1024 frame)
+// BENCH_SFM_TRACE=1 prints, per frame, the truth-fed SfM's yaw against the truth.
 // (defaults: tests/integration/small-camera.yaml at 20 Hz for accuracy; config/trainmouse.yaml,
 // 90 frames of curve-r800, for the time per frame)
 //
@@ -19,6 +22,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <ctime>
 #include <opencv2/calib3d.hpp>
@@ -151,6 +155,7 @@ struct Row {
   std::size_t frames = 0;
   double distance_m = 0.0;
   Rms fused_rate, fused_rate_nosfm, sfm_rate, base_rate;
+  Rms truth_fed_rate;  // the SfM alone, fed the true travel, yaw rate and body motion
   double heading_err = std::nan(""), heading_err_nosfm = std::nan("");
   double sfm_heading_err = std::nan("");  // SfM alone, chained over its keyframes
   Consistency sfm_3s, fused_3s, base_3s_unused;
@@ -165,15 +170,17 @@ struct Row {
 };
 
 std::optional<Row> run(const Config& config, const std::string& name, std::optional<double> secs,
-                       std::optional<std::int64_t> frames = std::nullopt) {
+                       std::optional<std::int64_t> frames = std::nullopt,
+                       std::optional<double> start = std::nullopt) {
   auto scenario = sim::builtinScenario(name);
   if (!scenario) {
     fmt::print("{}: {}\n", name, scenario.error().message);
     return std::nullopt;
   }
-  if (secs || frames) {
+  if (secs || frames || start) {
     sim::ScenarioOverrides o;
     if (secs) o.duration_s = *secs;
+    if (start) o.start_s = *start;
     if (frames) o.frames = *frames;
     if (auto r = sim::applyOverrides(*scenario, o, config.track.rate_hz); !r) {
       fmt::print("{}: {}\n", name, r.error().message);
@@ -192,7 +199,8 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
   Config no_sfm_cfg = config;
   no_sfm_cfg.sfm.enabled = false;
   auto without = pipeline::NavigationStep::create(no_sfm_cfg);
-  if (!with || !without) {
+  auto truth_fed = sfm::SfmTracker::create(config);
+  if (!with || !without || !truth_fed) {
     fmt::print("{}: NavigationStep::create failed\n", name);
     return std::nullopt;
   }
@@ -231,6 +239,63 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     const auto& n = without->process(k, gt.t_ns, image);
     const double cpu2 = threadCpuMs();
     if (o.sfm.measurable) row.cpu_sfm_ms.push_back((cpu1 - cpu0) - (cpu2 - cpu1));
+    {
+      // The prediction from the ground truth: isolates the SfM from the correlator and fusion.
+      sfm::SfmFrame in;
+      in.frame = k;
+      in.t_ns = gt.t_ns;
+      in.motion_valid = true;
+      in.s_m = gt.s_m;
+      in.yaw_rate_rps = gt.yaw_rate_rps;
+      in.mount = cam.mount;
+      if (gt.extra.size() >= 3) {
+        in.mount.height_m += gt.extra[1];
+        in.mount.pitch_rad += gt.extra[2];
+      }
+      in.sigma_z = 1e-3;
+      const sfm::SfmResult& tr = truth_fed->process(in, image);
+      double truth_kf_t = std::nan("");
+      for (auto it = truth_heading_at.rbegin(); it != truth_heading_at.rend(); ++it)
+        if (it->first == tr.keyframe) {
+          truth_kf_t = it->second;
+          break;
+        }
+      const double span_t = static_cast<double>(tr.t_ns - tr.keyframe_t_ns) * 1e-9;
+      if (tr.valid && span_t > 0.0)
+        row.truth_fed_rate.add((tr.yaw_rad - (truth_heading - truth_kf_t)) / span_t);
+      if (std::getenv("BENCH_SFM_TRACE") != nullptr && tr.valid)
+        fmt::print("trace {} kf {} yaw {:.6f} truth {:.6f} pred {:.6f} kept {} rms {:.3f}\n", k,
+                   tr.keyframe, tr.yaw_rad, truth_heading - truth_kf_t, gt.yaw_rate_rps * span_t,
+                   tr.kept, tr.rms_px);
+      if (std::getenv("BENCH_SFM_TRACE") != nullptr && tr.valid) {
+        // The kept matches' epipolar residuals at the true motion (the prediction here).
+        const sfm::MotionPrediction& pr = truth_fed->prediction();
+        const Eigen::Matrix3d Rt = pr.R.transpose();
+        const Eigen::Vector3d T = pr.T.normalized();
+        int bad = 0;
+        double sum = 0.0;
+        for (const sfm::Match& m : truth_fed->estimator().matches()) {
+          const Eigen::Vector3d q0 = Rt * Eigen::Vector3d(m.end.x(), m.end.y(), 1.0);
+          const Eigen::Vector3d q = q0 / q0.z();
+          const Eigen::Vector3d l = Eigen::Vector3d(m.start.x(), m.start.y(), 1.0).cross(T);
+          const double r = cam.fx() * l.dot(q) / std::hypot(l.x(), l.y());
+          sum += r;
+          if (std::abs(r) > 1.0) {
+            ++bad;
+            if (bad <= 6)
+              fmt::print(
+                  "   bad start ({:.0f},{:.0f}) end ({:.1f},{:.1f}) r_truth {:.2f} r_est {:.2f}\n",
+                  cam.fx() * m.start.x() + cam.cx(), cam.fy() * m.start.y() + cam.cy(),
+                  m.end_px.x(), m.end_px.y(), r, m.residual_px);
+          }
+        }
+        fmt::print("   at truth: {} of {} beyond 1 px, mean residual {:.3f} px\n", bad,
+                   truth_fed->estimator().matches().size(),
+                   sum / static_cast<double>(
+                             std::max<std::size_t>(1, truth_fed->estimator().matches().size())));
+      }
+      std::fflush(stdout);
+    }
     ++row.frames;
     row.distance_m = gt.s_m - s0;
     if (row.frames % 200 == 0) {
@@ -340,6 +405,46 @@ void repeatability(Row& row, const Config& config) {
 
 constexpr double kDeg = 180.0 / M_PI;
 
+// Feature extraction alone on one rendered full-size frame, repeated: its median time and a
+// checksum of the features (a faster extractor must give the same ones).
+void featureTiming(const Config& config, int repetitions) {
+  auto scenario = sim::builtinScenario("curve-r800");
+  if (!scenario) return;
+  sim::ScenarioOverrides o;
+  o.frames = 12;
+  if (auto r = sim::applyOverrides(*scenario, o, config.track.rate_hz); !r) return;
+  auto sim = sim::TrackSimulation::create(config, *scenario, sim::TrackSimulationOptions{});
+  auto fx = sfm::FeatureExtractor::create(config.track.model, config.sfm);
+  if (!sim || !fx) return;
+  cv::Mat image, gray;
+  (*sim)->render((*sim)->firstFrame() + 10, image);
+  sfm::FeatureSet set;
+  set.reserve(static_cast<std::size_t>(config.sfm.max_features));
+  cv::setNumThreads(1);
+  std::vector<double> ms;
+  for (int i = 0; i < repetitions; ++i) {
+    const double c0 = threadCpuMs();
+    fx->extract(image, gray, set);
+    ms.push_back(threadCpuMs() - c0);
+  }
+  std::uint64_t h = 1469598103934665603ull;  // FNV-1a over positions, scores, descriptors
+  auto mix = [&h](std::uint64_t v) {
+    for (int b = 0; b < 8; ++b) {
+      h ^= (v >> (8 * b)) & 0xffu;
+      h *= 1099511628211ull;
+    }
+  };
+  for (std::size_t i = 0; i < set.size(); ++i) {
+    mix(static_cast<std::uint64_t>(set.points[i].x));
+    mix(static_cast<std::uint64_t>(set.points[i].y));
+    mix(static_cast<std::uint64_t>(set.points[i].score));
+    for (const std::uint64_t w : set.descriptors[i]) mix(w);
+  }
+  fmt::print("features {}x{}: {} features, median {:.3f} ms cpu, min {:.3f} ms, checksum {:016x}\n",
+             config.track.model.width, config.track.model.height, set.size(), median(ms),
+             *std::min_element(ms.begin(), ms.end()), h);
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -349,6 +454,8 @@ int main(int argc, char** argv) {
   // scenarios); the time per frame is measured on the default 1280x1024 camera.
   std::optional<double> secs, rate = 20.0;
   std::int64_t timing_frames = 90;
+  std::optional<double> prior_sigma, start_s;
+  int feature_timing = 0;
   std::string timing_path = std::string(TRAINMOUSE_SOURCE_DIR) + "/config/trainmouse.yaml";
   std::string config_path =
       std::string(TRAINMOUSE_SOURCE_DIR) + "/tests/integration/small-camera.yaml";
@@ -373,6 +480,12 @@ int main(int argc, char** argv) {
       timing_path = a.substr(16);
     } else if (a.starts_with("--rate=")) {
       rate = std::stod(a.substr(7));
+    } else if (a.starts_with("--feature-timing=")) {
+      feature_timing = std::stoi(a.substr(17));
+    } else if (a.starts_with("--start=")) {
+      start_s = std::stod(a.substr(8));
+    } else if (a.starts_with("--prior-sigma=")) {
+      prior_sigma = std::stod(a.substr(14));
     } else if (a.starts_with("--timing-frames=")) {
       timing_frames = std::stoll(a.substr(16));
     } else if (a.starts_with("--benchmark")) {
@@ -391,7 +504,12 @@ int main(int argc, char** argv) {
   // Rendering dominates (seconds per full-size frame on a curve): the accuracy runs may use a
   // smaller camera (--config) and a lower rate (--rate); the timing always runs on the default
   // 1280x1024 camera.
+  if (feature_timing > 0) {
+    featureTiming(*timing_config, feature_timing);
+    return 0;
+  }
   if (rate) config->track.rate_hz = *rate;
+  if (prior_sigma) config->sfm.direction_prior_sigma_rad = *prior_sigma;
   fmt::print("accuracy runs: {}x{} at {} Hz ({}); timing: {}x{}, {} frames of curve-r800\n",
              config->track.model.width, config->track.model.height, config->track.rate_hz,
              config_path, timing_config->track.model.width, timing_config->track.model.height,
@@ -408,7 +526,7 @@ int main(int argc, char** argv) {
       continue;
     }
     const auto t0 = Clock::now();
-    auto r = run(*config, n, secs);
+    auto r = run(*config, n, secs, std::nullopt, start_s);
     if (!r) continue;
     repeatability(*r, *config);
     fmt::print("{}: {} frames, {:.0f} m, render {:.0f} s, total {:.0f} s\n", n, r->frames,
@@ -425,18 +543,18 @@ int main(int argc, char** argv) {
       "\n== Yaw rate and heading (targets: rate rms <= 0.02 deg/s on curve-r800, heading "
       "<= 0.1 deg after 1 km, SfM 3-sigma >= 99 % on passing-train, time <= 4 ms)\n");
   fmt::print(
-      "{:<14} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>7} {:>7} {:>7} "
-      "{:>7}\n",
-      "scenario", "dist_m", "fus_dps", "nosfm_dps", "sfm_dps", "base_dps", "head_deg", "nosfm_deg",
-      "sfmch_deg", "sfm3s_%", "fus3s_%", "valid_%", "kept", "rej", "gated");
+      "{:<14} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>7} {:>7} "
+      "{:>7} {:>7}\n",
+      "scenario", "dist_m", "fus_dps", "nosfm_dps", "sfm_dps", "sfmgt_dps", "base_dps", "head_deg",
+      "nosfm_deg", "sfmch_deg", "sfm3s_%", "fus3s_%", "valid_%", "kept", "rej", "gated");
   for (const Row& r : rows) {
     fmt::print(
-        "{:<14} {:>7.0f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>8.2f} "
-        "{:>8.2f} {:>7.1f} {:>7.0f} {:>7.0f} {:>7}\n",
+        "{:<14} {:>7.0f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} {:>9.4f} "
+        "{:>8.2f} {:>8.2f} {:>7.1f} {:>7.0f} {:>7.0f} {:>7}\n",
         r.scenario, r.distance_m, r.fused_rate.value() * kDeg, r.fused_rate_nosfm.value() * kDeg,
-        r.sfm_rate.value() * kDeg, r.base_rate.value() * kDeg, r.heading_err * kDeg,
-        r.heading_err_nosfm * kDeg, r.sfm_heading_err * kDeg, r.sfm_3s.percent(),
-        r.fused_3s.percent(),
+        r.sfm_rate.value() * kDeg, r.truth_fed_rate.value() * kDeg, r.base_rate.value() * kDeg,
+        r.heading_err * kDeg, r.heading_err_nosfm * kDeg, r.sfm_heading_err * kDeg,
+        r.sfm_3s.percent(), r.fused_3s.percent(),
         r.sfm_measurable
             ? 100.0 * static_cast<double>(r.sfm_valid) / static_cast<double>(r.sfm_measurable)
             : 0.0,
@@ -445,7 +563,8 @@ int main(int argc, char** argv) {
   }
   fmt::print(
       "(fus: fused with SfM; nosfm: fused without SfM (rails' curvature only); sfm: the "
-      "module alone, mean rate over its keyframe interval; base: findEssentialMat RANSAC + "
+      "module alone, mean rate over its keyframe interval; sfmgt: the module fed the true "
+      "travel, yaw rate and body motion; base: findEssentialMat RANSAC + "
       "recoverPose on the same feature sets; head: fused heading error at the end; sfmch: "
       "SfM rotations chained over keyframes)\n");
   fmt::print(

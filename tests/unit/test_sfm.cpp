@@ -386,6 +386,69 @@ TEST(SfmTracker, RecoversTheVehiclesTurnAndPitch) {
   EXPECT_GT(r.direction.x(), 0.99);  // forward, in vehicle axes
 }
 
+namespace {
+
+// One keyframe pair through a fresh tracker: the vehicle ran ds along a curve and turned by
+// `yaw` (predicted exactly) over the ground alone, and two stripes of the image stand still as
+// the rails' image does on a curve of constant radius (the track looks the same from every
+// point of it): corners on them match in place.
+struct StillRailsRun {
+  SfmResult result;
+  int kept_in_place = 0;  // kept matches on the still stripes that did not move
+};
+StillRailsRun curveWithStillRails(double ground_tolerance_px, double ds, double yaw) {
+  Config c = defaultConfig();
+  c.sfm.ground_tolerance_px = ground_tolerance_px;
+  const CameraModel& cam = c.track.model;
+  auto tracker = SfmTracker::create(c);
+  EXPECT_TRUE(tracker.has_value());
+  const cv::Mat kf_image = texture(1280, 1024, 31);
+  const auto planes = scene(cam.mount, 1e6);
+  SfmFrame in;
+  in.mount = cam.mount;
+  in.motion_valid = true;
+  in.sigma_z = 1e-3;
+  tracker->process(in, kf_image);
+  cv::Mat cur = render(kf_image, cam, planes, cameraMotion(cam.mount, ds, yaw, 0.0, 0.0));
+  const std::vector<cv::Rect> rails = {{380, 400, 140, 624}, {760, 400, 140, 624}};
+  for (const cv::Rect& rail : rails) kf_image(rail).copyTo(cur(rail));
+  in.frame = 1;
+  in.t_ns = 50'000'000;
+  in.s_m = ds;
+  in.yaw_rate_rps = yaw / 0.05;
+  StillRailsRun run{tracker->process(in, cur), 0};
+  for (const Match& m : tracker->estimator().matches()) {
+    const Feature& f = tracker->keyframeFeatures().points[static_cast<std::size_t>(m.kf)];
+    bool on_rail = false;
+    for (const cv::Rect& rail : rails) on_rail = on_rail || rail.contains(cv::Point(f.x, f.y));
+    if (on_rail && (m.end_px - Eigen::Vector2d(f.x, f.y)).norm() < 0.5) ++run.kept_in_place;
+  }
+  return run;
+}
+
+}  // namespace
+
+// The curve's under-read yaw (issue 8): corners on the rails, whose image stands still on a
+// curve, were matched in place (within the first pass's tolerance of the true epipolar lines)
+// and voted for no turn. A static point below the horizon cannot move less than the ground
+// behind it does, so the ground plane rejects them.
+TEST(SfmTracker, StillRailsOnACurveDoNotPullTheYawToZero) {
+  const double yaw = 0.0008;
+  const StillRailsRun on = curveWithStillRails(1.0, 1.4, yaw);
+  const SfmResult& r = on.result;
+  ASSERT_TRUE(r.valid) << r.status;
+  EXPECT_EQ(on.kept_in_place, 0);
+  EXPECT_NEAR(r.yaw_rad, yaw, 5e-5);
+  EXPECT_LT(std::abs(r.yaw_rad - yaw), 4.0 * std::sqrt(r.var_yaw));
+  EXPECT_NEAR(r.pitch_rad, 0.0, 1e-4);
+  // The case is what it claims: with the epipolar residual alone corners matched in place are
+  // kept and the yaw is pulled down.
+  const StillRailsRun off = curveWithStillRails(0.0, 1.4, yaw);
+  ASSERT_TRUE(off.result.valid) << off.result.status;
+  EXPECT_GT(off.kept_in_place, 10);
+  EXPECT_LT(off.result.yaw_rad, yaw - 1e-4);
+}
+
 TEST(SfmTracker, IdenticalOutputOverRunsAndThreadCounts) {
   const int before = cv::getNumThreads();
   const auto a = trackerRun(1);
