@@ -142,7 +142,24 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
         // Saturation makes "> 255" and "< 0" impossible, as in the scalar test.
         const cv::v_uint8x16 bright = ((a0 > hi) | (a8 > hi)) & ((a4 > hi) | (a12 > hi));
         const cv::v_uint8x16 dark = ((a0 < lo) | (a8 < lo)) & ((a4 < lo) | (a12 < lo));
-        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark));
+        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark)) & 0x5555u;
+        if (lanes != 0) {
+          // The full segment test for the 16 at once: the longest run of brighter (darker)
+          // pixels around the circle, counted over 24 steps (every run of 9 starts in the
+          // first 16). Exactly the scalar test below, which then only sees corners.
+          const cv::v_uint8x16 one = cv::v_setall_u8(1), nine = cv::v_setall_u8(9);
+          cv::v_uint8x16 run_b = cv::v_setzero_u8(), run_d = cv::v_setzero_u8();
+          cv::v_uint8x16 max_b = run_b, max_d = run_d;
+          for (int i = 0; i < 24; ++i) {
+            const cv::v_uint8x16 v = cv::v_load(q + ring_[static_cast<std::size_t>(i & 15)]);
+            run_b = (run_b + one) & (v > hi);
+            run_d = (run_d + one) & (v < lo);
+            max_b = cv::v_max(max_b, run_b);
+            max_d = cv::v_max(max_d, run_d);
+          }
+          const cv::v_uint8x16 corner = (max_b >= nine) | (max_d >= nine);
+          lanes &= static_cast<std::uint32_t>(cv::v_signmask(corner));
+        }
       }
 #endif
       // Only the lattice columns (x - kBorder even).
