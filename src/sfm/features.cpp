@@ -82,6 +82,17 @@ Expected<FeatureExtractor> FeatureExtractor::create(const CameraModel& camera,
   for (int i = 0; i < 16; ++i)
     e.ring_[static_cast<std::size_t>(i)] = circle[i][0] + circle[i][1] * stride;
   e.pattern_ = makePattern();
+  // The integral image has width + 1 columns; the 5x5 box at (x, y) is
+  // I(y + 3, x + 3) - I(y - 2, x + 3) - I(y + 3, x - 2) + I(y - 2, x - 2).
+  const int istride = camera.width + 1;
+  auto corners = [istride](int x, int y) {
+    return std::array<int, 4>{(y + 3) * istride + x + 3, (y - 2) * istride + x + 3,
+                              (y + 3) * istride + x - 2, (y - 2) * istride + x - 2};
+  };
+  for (std::size_t i = 0; i < e.pattern_.size(); ++i) {
+    const auto& t = e.pattern_[i];
+    e.box_offsets_[i] = {corners(t[0], t[1]), corners(t[2], t[3])};
+  }
   e.integral_.create(camera.height + 1, camera.width + 1, CV_32S);
   e.score_ = cv::Mat::zeros(camera.height, camera.width, CV_32S);
   const std::size_t lattice = static_cast<std::size_t>(camera.width / kStride + 1) *
@@ -246,15 +257,15 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
 }
 
 void FeatureExtractor::describe(const Feature& f, Descriptor& d) const {
-  auto box = [this](int x, int y) {
-    const int* top = integral_.ptr<int>(y - 2);
-    const int* bottom = integral_.ptr<int>(y + 3);
-    return bottom[x + 3] - top[x + 3] - bottom[x - 2] + top[x - 2];
+  // Box sums by the precomputed corner offsets of each test point in the integral image.
+  const int* base = integral_.ptr<int>(f.y) + f.x;
+  auto box = [base](const std::array<int, 4>& o) {
+    return base[o[0]] - base[o[1]] - base[o[2]] + base[o[3]];
   };
   d = {};
-  for (std::size_t i = 0; i < pattern_.size(); ++i) {
-    const auto& t = pattern_[i];
-    const bool bit = box(f.x + t[0], f.y + t[1]) < box(f.x + t[2], f.y + t[3]);
+  for (std::size_t i = 0; i < box_offsets_.size(); ++i) {
+    const auto& t = box_offsets_[i];
+    const bool bit = box(t[0]) < box(t[1]);
     d[i >> 6] |= static_cast<std::uint64_t>(bit) << (i & 63);
   }
 }

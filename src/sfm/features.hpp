@@ -84,8 +84,10 @@ class FeatureExtractor {
   int cells_ = 0, per_cell_ = 0;
   std::array<int, 16> ring_{};  // offsets of the FAST circle in the 8-bit image
   std::array<std::array<std::int8_t, 4>, 256> pattern_{};  // x1 y1 x2 y2 of each bit
-  cv::Mat integral_;                                       // CV_32S box sums
-  cv::Mat score_;                                          // CV_32S, 0 off corners
+  // Per bit, the integral image's four corner offsets of each of its two boxes.
+  std::array<std::array<std::array<int, 4>, 2>, 256> box_offsets_{};
+  cv::Mat integral_;  // CV_32S box sums
+  cv::Mat score_;     // CV_32S, 0 off corners
   std::vector<Feature> corners_, kept_, cell_sorted_;
   std::vector<int> cell_count_, cell_start_;
 };
