@@ -233,7 +233,8 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   auto cellOf = [this, w, h](const Feature& f) {
     const int cx = f.x * params_.grid_cols / w;
     const int cy = f.y * params_.grid_rows / h;
-    return static_cast<std::size_t>(cy * params_.grid_cols + cx);
+    const int cell = cy * params_.grid_cols + cx;
+    return static_cast<std::size_t>(cell);
   };
   for (const Feature& f : kept_) ++cell_count_[cellOf(f)];
   cell_start_[0] = 0;
@@ -243,7 +244,8 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   std::fill(cell_count_.begin(), cell_count_.end(), 0);
   for (const Feature& f : kept_) {
     const std::size_t c = cellOf(f);
-    cell_sorted_[static_cast<std::size_t>(cell_start_[c] + cell_count_[c]++)] = f;
+    const int slot = cell_start_[c] + cell_count_[c]++;
+    cell_sorted_[static_cast<std::size_t>(slot)] = f;
   }
   kept_.clear();
   for (std::size_t c = 0; c < cell_count_.size(); ++c) {

@@ -133,7 +133,7 @@ Expected<MotionEstimator> MotionEstimator::create(const CameraModel& camera,
   e.f_ = camera.fx();
   const auto n = static_cast<std::size_t>(params.max_features);
   e.compensated_.reserve(n);
-  e.grid_count_.assign(kGridMax * kGridMax, 0);
+  e.grid_count_.assign(static_cast<std::size_t>(kGridMax) * kGridMax, 0);
   e.grid_start_.assign(kGridMax * kGridMax + 1, 0);
   e.grid_items_.reserve(n);
   e.candidates_.reserve(n * static_cast<std::size_t>(params.knn));
@@ -261,12 +261,13 @@ void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& 
   grid_y0_ = y0;
   grid_cols_ = std::clamp(static_cast<int>((x1 - x0) / grid_cell_) + 1, 1, kGridMax);
   grid_rows_ = std::clamp(static_cast<int>((y1 - y0) / grid_cell_) + 1, 1, kGridMax);
-  const auto cells = static_cast<std::size_t>(grid_cols_ * grid_rows_);
+  const auto cells = static_cast<std::size_t>(grid_cols_) * static_cast<std::size_t>(grid_rows_);
   std::fill(grid_count_.begin(), grid_count_.begin() + static_cast<std::ptrdiff_t>(cells), 0);
   auto cellOf = [this](const Eigen::Vector2d& q) {
     const int cx = std::clamp(static_cast<int>((q.x() - grid_x0_) / grid_cell_), 0, grid_cols_ - 1);
     const int cy = std::clamp(static_cast<int>((q.y() - grid_y0_) / grid_cell_), 0, grid_rows_ - 1);
-    return static_cast<std::size_t>(cy * grid_cols_ + cx);
+    const int cell = cy * grid_cols_ + cx;
+    return static_cast<std::size_t>(cell);
   };
   for (const auto& q : compensated_)
     if (std::isfinite(q.x())) ++grid_count_[cellOf(q)];
@@ -278,7 +279,8 @@ void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& 
     const auto& q = compensated_[j];
     if (!std::isfinite(q.x())) continue;
     const std::size_t c = cellOf(q);
-    grid_items_[static_cast<std::size_t>(grid_start_[c] + grid_count_[c]++)] = static_cast<int>(j);
+    const int slot = grid_start_[c] + grid_count_[c]++;
+    grid_items_[static_cast<std::size_t>(slot)] = static_cast<int>(j);
   }
 
   const int k = params_.knn;
@@ -310,7 +312,8 @@ void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& 
     int count = 0;
     for (int cy = cy0; cy <= cy1; ++cy)
       for (int cx = cx0; cx <= cx1; ++cx) {
-        const auto c = static_cast<std::size_t>(cy * grid_cols_ + cx);
+        const int cell = cy * grid_cols_ + cx;
+        const auto c = static_cast<std::size_t>(cell);
         for (int it = grid_start_[c]; it < grid_start_[c + 1]; ++it) {
           const int j = grid_items_[static_cast<std::size_t>(it)];
           const auto& q = compensated_[static_cast<std::size_t>(j)];

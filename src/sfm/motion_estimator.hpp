@@ -108,7 +108,8 @@ class MotionEstimator {
   const std::vector<Match>& matches() const { return final_; }
   const std::vector<Match>& firstPass() const { return first_; }
   int candidate(int kf_index, int k) const {
-    return candidates_[static_cast<std::size_t>(kf_index * params_.knn + k)].cur;
+    const int slot = kf_index * params_.knn + k;
+    return candidates_[static_cast<std::size_t>(slot)].cur;
   }
   int candidateCount(int kf_index) const {
     return candidate_count_[static_cast<std::size_t>(kf_index)];
