@@ -82,6 +82,17 @@ Expected<FeatureExtractor> FeatureExtractor::create(const CameraModel& camera,
   for (int i = 0; i < 16; ++i)
     e.ring_[static_cast<std::size_t>(i)] = circle[i][0] + circle[i][1] * stride;
   e.pattern_ = makePattern();
+  // The integral image has width + 1 columns; the 5x5 box at (x, y) is
+  // I(y + 3, x + 3) - I(y - 2, x + 3) - I(y + 3, x - 2) + I(y - 2, x - 2).
+  const int istride = camera.width + 1;
+  auto corners = [istride](int x, int y) {
+    return std::array<int, 4>{(y + 3) * istride + x + 3, (y - 2) * istride + x + 3,
+                              (y + 3) * istride + x - 2, (y - 2) * istride + x - 2};
+  };
+  for (std::size_t i = 0; i < e.pattern_.size(); ++i) {
+    const auto& t = e.pattern_[i];
+    e.box_offsets_[i] = {corners(t[0], t[1]), corners(t[2], t[3])};
+  }
   e.integral_.create(camera.height + 1, camera.width + 1, CV_32S);
   e.score_ = cv::Mat::zeros(camera.height, camera.width, CV_32S);
   const std::size_t lattice = static_cast<std::size_t>(camera.width / kStride + 1) *
@@ -142,7 +153,24 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
         // Saturation makes "> 255" and "< 0" impossible, as in the scalar test.
         const cv::v_uint8x16 bright = ((a0 > hi) | (a8 > hi)) & ((a4 > hi) | (a12 > hi));
         const cv::v_uint8x16 dark = ((a0 < lo) | (a8 < lo)) & ((a4 < lo) | (a12 < lo));
-        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark));
+        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark)) & 0x5555u;
+        if (lanes != 0) {
+          // The full segment test for the 16 at once: the longest run of brighter (darker)
+          // pixels around the circle, counted over 24 steps (every run of 9 starts in the
+          // first 16). Exactly the scalar test below, which then only sees corners.
+          const cv::v_uint8x16 one = cv::v_setall_u8(1), nine = cv::v_setall_u8(9);
+          cv::v_uint8x16 run_b = cv::v_setzero_u8(), run_d = cv::v_setzero_u8();
+          cv::v_uint8x16 max_b = run_b, max_d = run_d;
+          for (int i = 0; i < 24; ++i) {
+            const cv::v_uint8x16 v = cv::v_load(q + ring_[static_cast<std::size_t>(i & 15)]);
+            run_b = (run_b + one) & (v > hi);
+            run_d = (run_d + one) & (v < lo);
+            max_b = cv::v_max(max_b, run_b);
+            max_d = cv::v_max(max_d, run_d);
+          }
+          const cv::v_uint8x16 corner = (max_b >= nine) | (max_d >= nine);
+          lanes &= static_cast<std::uint32_t>(cv::v_signmask(corner));
+        }
       }
 #endif
       // Only the lattice columns (x - kBorder even).
@@ -205,7 +233,8 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   auto cellOf = [this, w, h](const Feature& f) {
     const int cx = f.x * params_.grid_cols / w;
     const int cy = f.y * params_.grid_rows / h;
-    return static_cast<std::size_t>(cy * params_.grid_cols + cx);
+    const int cell = cy * params_.grid_cols + cx;
+    return static_cast<std::size_t>(cell);
   };
   for (const Feature& f : kept_) ++cell_count_[cellOf(f)];
   cell_start_[0] = 0;
@@ -215,7 +244,8 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   std::fill(cell_count_.begin(), cell_count_.end(), 0);
   for (const Feature& f : kept_) {
     const std::size_t c = cellOf(f);
-    cell_sorted_[static_cast<std::size_t>(cell_start_[c] + cell_count_[c]++)] = f;
+    const int slot = cell_start_[c] + cell_count_[c]++;
+    cell_sorted_[static_cast<std::size_t>(slot)] = f;
   }
   kept_.clear();
   for (std::size_t c = 0; c < cell_count_.size(); ++c) {
@@ -229,15 +259,15 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
 }
 
 void FeatureExtractor::describe(const Feature& f, Descriptor& d) const {
-  auto box = [this](int x, int y) {
-    const int* top = integral_.ptr<int>(y - 2);
-    const int* bottom = integral_.ptr<int>(y + 3);
-    return bottom[x + 3] - top[x + 3] - bottom[x - 2] + top[x - 2];
+  // Box sums by the precomputed corner offsets of each test point in the integral image.
+  const int* base = integral_.ptr<int>(f.y) + f.x;
+  auto box = [base](const std::array<int, 4>& o) {
+    return base[o[0]] - base[o[1]] - base[o[2]] + base[o[3]];
   };
   d = {};
-  for (std::size_t i = 0; i < pattern_.size(); ++i) {
-    const auto& t = pattern_[i];
-    const bool bit = box(f.x + t[0], f.y + t[1]) < box(f.x + t[2], f.y + t[3]);
+  for (std::size_t i = 0; i < box_offsets_.size(); ++i) {
+    const auto& t = box_offsets_[i];
+    const bool bit = box(t[0]) < box(t[1]);
     d[i >> 6] |= static_cast<std::uint64_t>(bit) << (i & 63);
   }
 }
