@@ -141,6 +141,7 @@ TEST(Config, ShippedConfigEqualsStructDefaults) {
   EXPECT_EQ(c.sfm.keyframe_max_frames, d.sfm.keyframe_max_frames);
   EXPECT_EQ(c.sfm.gn_iterations, d.sfm.gn_iterations);
   EXPECT_EQ(c.sfm.direction_prior_sigma_rad, d.sfm.direction_prior_sigma_rad);
+  EXPECT_EQ(c.sfm.ground_tolerance_px, d.sfm.ground_tolerance_px);
   EXPECT_EQ(c.sfm.point_sigma_px, d.sfm.point_sigma_px);
   EXPECT_EQ(c.sfm.fuse_heading, d.sfm.fuse_heading);
 
