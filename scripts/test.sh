@@ -58,8 +58,13 @@ if [ "$asan" = 1 ]; then
   stage "unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
   cmake --preset asan >/dev/null
   cmake --build --preset asan -j "$jobs"
-  ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-    ctest --preset asan -j "$jobs" -L unit
+  export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1
+  export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
+  ctest --preset asan -j "$jobs" -L unit -E '^NavigationLoop\.'
+  # The live loop's tests keep the camera's pace; under the sanitizers a test beside them on the
+  # other core makes the loop miss frames, so they run one at a time.
+  ctest --preset asan -j 1 -L unit -R '^NavigationLoop\.'
+  unset ASAN_OPTIONS UBSAN_OPTIONS
 fi
 
 if [ "$tsan" = 1 ]; then
