@@ -24,7 +24,10 @@ struct PassResult {
 
 PassResult pass(double speed_kmh, int frames, int step) {
   auto cfg = loadConfig(TRAINMOUSE_SOURCE_DIR "/config/trainmouse.yaml");
-  EXPECT_TRUE(cfg.has_value());
+  if (!cfg) {
+    ADD_FAILURE() << cfg.error().message;
+    return {};
+  }
   Config c = *cfg;
   c.simulator.threads = 2;
   sim::Scenario sc;
