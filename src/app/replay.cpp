@@ -744,7 +744,7 @@ int runReplay(const Config& config, const ReplayOptions& o) {
       SfmDebug sfm_view;
       const SfmDebug* sfm_shown = nullptr;
       if (const sfm::SfmTracker* tracker = step->sfm(); tracker && out.sfm.valid) {
-        const auto& kf = tracker->keyframeFeatures().points;
+        const auto& kf = tracker->matchedKeyframeFeatures().points;
         for (const auto& m : tracker->estimator().matches()) {
           if (m.kf < 0 || static_cast<std::size_t>(m.kf) >= kf.size()) continue;
           const auto& a = kf[static_cast<std::size_t>(m.kf)];

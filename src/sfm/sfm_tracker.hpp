@@ -80,6 +80,12 @@ class SfmTracker {
   bool fusesHeading() const { return params_.fuse_heading; }
   const MotionEstimator& estimator() const { return estimator_; }
   const FeatureSet& keyframeFeatures() const { return kf_set_; }
+  // The keyframe features the last process() matched against (the indices of
+  // estimator().matches()): after a keyframe switch at that frame, keyframeFeatures() is already
+  // the new keyframe's.
+  const FeatureSet& matchedKeyframeFeatures() const {
+    return out_.keyframe_switched ? cur_set_ : kf_set_;
+  }
   const FeatureSet& currentFeatures() const { return cur_set_; }
   // The prediction of the last process() (for the benchmark's baseline).
   const MotionPrediction& prediction() const { return prediction_; }

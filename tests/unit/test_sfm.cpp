@@ -418,7 +418,7 @@ StillRailsRun curveWithStillRails(double ground_tolerance_px, double ds, double 
   in.yaw_rate_rps = yaw / 0.05;
   StillRailsRun run{tracker->process(in, cur), 0};
   for (const Match& m : tracker->estimator().matches()) {
-    const Feature& f = tracker->keyframeFeatures().points[static_cast<std::size_t>(m.kf)];
+    const Feature& f = tracker->matchedKeyframeFeatures().points[static_cast<std::size_t>(m.kf)];
     bool on_rail = false;
     for (const cv::Rect& rail : rails) on_rail = on_rail || rail.contains(cv::Point(f.x, f.y));
     if (on_rail && (m.end_px - Eigen::Vector2d(f.x, f.y)).norm() < 0.5) ++run.kept_in_place;
