@@ -72,21 +72,42 @@ with tempfile.TemporaryDirectory() as tmp:
           "the debug video leaves the CSV as it was")
     import cv2
     import numpy as np
-    cap = cv2.VideoCapture(f"{tmp}/debug.avi")
-    video_frames, green_frames = 0, 0
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        video_frames += 1
-        if video_frames == 1:
-            check(img.shape == (608, 1280, 3), f"debug video frame size {img.shape}")
-        inset = img[512 - 205 - 6:512 - 6, 1280 - 256 - 6:1280 - 6].astype(int)
-        green = (inset[:, :, 1] > 150) & (inset[:, :, 0] < 130) & (inset[:, :, 2] < 130)
-        if np.count_nonzero(green) > 30:
-            green_frames += 1
+
+    def inset_frames(video):  # (frames, frames with the inset, of those with green outlines)
+        cap = cv2.VideoCapture(video)
+        frames, insets, green_frames, shape = 0, 0, 0, None
+        x0, y0, w, h = 1280 - 256 - 6, 512 - 205 - 6, 256, 205  # the inset's box
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            frames += 1
+            shape = shape or img.shape
+            # Its white frame: the box's top edge, drawn only with the inset.
+            edge = img[y0, x0 + 4:x0 + w - 4].astype(int)
+            if np.count_nonzero(edge.min(axis=1) > 180) < 0.9 * len(edge):
+                continue
+            insets += 1
+            # Inside it only the tag frame (grey) and the tag outlines (green: a fix).
+            inner = img[y0 + 2:y0 + h - 2, x0 + 2:x0 + w - 2].astype(int)
+            green = (inner[:, :, 1] > 150) & (inner[:, :, 0] < 130) & (inner[:, :, 2] < 130)
+            green_frames += np.count_nonzero(green) > 30
+        return frames, insets, green_frames, shape
+
+    video_frames, insets, green_frames, shape = inset_frames(f"{tmp}/debug.avi")
+    check(shape == (608, 1280, 3), f"debug video frame size {shape}")
     check(video_frames == 60, f"debug video has one frame per track frame ({video_frames})")
-    check(green_frames >= 30, f"tag outlines of fixes drawn in {green_frames} of 60 frames")
+    check(insets >= 30 and green_frames == insets,
+          f"tag inset in {insets} of 60 frames, with the outlines of fixes in {green_frames}")
+    # The control: a sequence without tag frames has no inset.
+    r = run("simulate", "--scenario", "cruise-80", "--frames", "12", "--quiet", "--out",
+            f"{tmp}/notags")
+    check(r.returncode == 0, "simulate without tags: " + r.stderr.strip()[-200:])
+    r = run("replay", f"{tmp}/notags", "-o", f"{tmp}/notags.csv", "--debug-video",
+            f"{tmp}/notags.avi", "--quiet")
+    check(r.returncode == 0, "replay --debug-video without tags: " + r.stderr.strip()[-200:])
+    _, control, _, _ = inset_frames(f"{tmp}/notags.avi")
+    check(control == 0, f"no tag inset without tag frames ({control} of 12 frames)")
 
     r = run("run", "--replay", seq, "--rate", "0", "-o", f"{tmp}/run.csv", "--can-log",
             f"{tmp}/run.log", "--no-summary")
