@@ -2,6 +2,7 @@
 
 #include <fmt/format.h>
 
+#include <array>
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
@@ -109,17 +110,18 @@ Expected<void> DebugVideo::add(const cv::Mat& camera_frame, const pipeline::Navi
   }
   cv::putText(right, "rectified track area: template (yellow), match (green)", {8, 20},
               cv::FONT_HERSHEY_SIMPLEX, 0.5, white, 1, cv::LINE_AA);
-  if (tags && !tags->image.empty()) {
+  if (tags && tags->seen && !tags->image.empty()) {
     constexpr int kInsetW = 256, kInsetH = 205, kMargin = 6;
     const cv::Rect box(kPanelW - kInsetW - kMargin, kPanelH - kInsetH - kMargin, kInsetW, kInsetH);
     cv::Mat inset = right(box);
     inset.setTo(cv::Scalar(0, 0, 0));
     cv::cvtColor(tags->image, colour_, cv::COLOR_GRAY2BGR);
     const auto [is, ioff] = fitInto(colour_, inset);
-    auto toInset = [&](cv::Point2f p) {
-      return cv::Point(static_cast<int>(ioff.x + p.x * is), static_cast<int>(ioff.y + p.y * is));
+    auto toInset = [&](const Eigen::Vector2d& p) {
+      return cv::Point(static_cast<int>(ioff.x + p.x() * is),
+                       static_cast<int>(ioff.y + p.y() * is));
     };
-    for (const auto& t : tags->tags) {
+    for (const auto& t : tags->seen->tags) {
       std::array<cv::Point, 4> q;
       for (std::size_t k = 0; k < 4; ++k) q[k] = toInset(t.corners[k]);
       const cv::Point* outline = q.data();
@@ -129,8 +131,8 @@ Expected<void> DebugVideo::add(const cv::Mat& camera_frame, const pipeline::Navi
                   0.45, t.fixed ? green : red, 1, cv::LINE_AA);
     }
     cv::rectangle(right, box, white, 1);
-    cv::putText(right, fmt::format("tag camera frame {}", tags->frame_index), {box.x, box.y - 6},
-                cv::FONT_HERSHEY_SIMPLEX, 0.45, white, 1, cv::LINE_AA);
+    cv::putText(right, fmt::format("tag camera frame {}", tags->seen->frame_index),
+                {box.x, box.y - 6}, cv::FONT_HERSHEY_SIMPLEX, 0.45, white, 1, cv::LINE_AA);
   }
 
   // Below: the numbers.

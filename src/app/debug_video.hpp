@@ -8,7 +8,6 @@
 //    inset, the last tag-camera frame with a detection: each tag's outline and id, green when
 //    it gave a position fix, red when not (not in the map, or refused);
 //  - below: speed, distance, valid/standstill, state, status, and the last position fix.
-#include <array>
 #include <filesystem>
 #include <memory>
 #include <opencv2/core.hpp>
@@ -17,6 +16,7 @@
 #include <utility>
 #include <vector>
 
+#include "app/tag_fixes.hpp"
 #include "core/error.hpp"
 #include "pipeline/navigation_step.hpp"
 
@@ -32,16 +32,10 @@ struct SfmDebug {
   std::optional<cv::Point2f> epipole;                     // image pixels
 };
 
-// The last tag-camera frame in which the detector found tags.
+// The last tag-camera frame in which the detector found tags, and what it found there.
 struct TagDebug {
   cv::Mat image;  // 8-bit
-  std::size_t frame_index = 0;
-  struct Tag {
-    std::array<cv::Point2f, 4> corners;
-    int id = 0;
-    bool fixed = false;
-  };
-  std::vector<Tag> tags;
+  const TagFrameDetections* seen = nullptr;
 };
 
 class DebugVideo {

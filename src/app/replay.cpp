@@ -770,18 +770,10 @@ int runReplay(const Config& config, const ReplayOptions& o) {
         }
         toDetectorImage(*tag_image, reader->info().tags ? reader->info().tags->bit_depth : 8,
                         tag_shown.image);
-        tag_shown.frame_index = seen.frame_index;
-        tag_shown.tags.clear();
-        for (const auto& t : seen.tags) {
-          TagDebug::Tag shown{{}, t.id, t.fixed};
-          for (std::size_t k = 0; k < 4; ++k)
-            shown.corners[k] = cv::Point2f(static_cast<float>(t.corners[k].x()),
-                                           static_cast<float>(t.corners[k].y()));
-          tag_shown.tags.push_back(shown);
-        }
+        tag_shown.seen = &seen;
       }
       if (auto w = video->add(*image, *step, out, fix_note, sfm_shown,
-                              tag_shown.image.empty() ? nullptr : &tag_shown);
+                              tag_shown.seen ? &tag_shown : nullptr);
           !w) {
         failure = w.error();
         break;

@@ -220,6 +220,11 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
   const std::int64_t first = (*sim)->firstFrame(), slots = (*sim)->frameSlots();
   const std::int64_t store_every = std::max<std::int64_t>(1, (slots - first) / 30);
   std::vector<std::pair<std::int64_t, double>> truth_heading_at;  // frame -> truth heading
+  auto truthHeadingAt = [&truth_heading_at](std::int64_t frame) {
+    for (auto it = truth_heading_at.rbegin(); it != truth_heading_at.rend(); ++it)
+      if (it->first == frame) return it->second;
+    return std::nan("");
+  };
   for (std::int64_t k = first; k < slots; ++k) {
     if ((*sim)->dropped(k)) continue;
     auto tick = Clock::now();
@@ -254,12 +259,7 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       }
       in.sigma_z = 1e-3;
       const sfm::SfmResult& tr = truth_fed->process(in, image);
-      double truth_kf_t = std::nan("");
-      for (auto it = truth_heading_at.rbegin(); it != truth_heading_at.rend(); ++it)
-        if (it->first == tr.keyframe) {
-          truth_kf_t = it->second;
-          break;
-        }
+      const double truth_kf_t = truthHeadingAt(tr.keyframe);
       const double span_t = static_cast<double>(tr.t_ns - tr.keyframe_t_ns) * 1e-9;
       if (tr.valid && span_t > 0.0)
         row.truth_fed_rate.add((tr.yaw_rad - (truth_heading - truth_kf_t)) / span_t);
@@ -313,12 +313,7 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     row.heading_err_nosfm = n.fused.heading_rad - truth_heading;
     last_truth_heading = truth_heading;
     // Truth at the keyframe the estimate is measured against.
-    double truth_kf = std::nan("");
-    for (auto it = truth_heading_at.rbegin(); it != truth_heading_at.rend(); ++it)
-      if (it->first == r.keyframe) {
-        truth_kf = it->second;
-        break;
-      }
+    const double truth_kf = truthHeadingAt(r.keyframe);
     const double span = static_cast<double>(r.t_ns - r.keyframe_t_ns) * 1e-9;
     if (r.measurable) ++row.sfm_measurable;
     if (r.valid && span > 0.0) {
