@@ -165,11 +165,15 @@ sfm:
                            # pitch, the correlator's travel); kept within this many pixels of it
                            # (0 .. 50; 0: epipolar residual only, the ground's yaw is then
                            # nearly degenerate)
+  ground_half_width_m: 1.7 # ... but only where the ray meets the track bed: this far from the
+                           # track's centre line, m (0.3 .. 20). Beyond it stand cutting slopes,
+                           # platforms and trains on the next track, whose foot lies close to
+                           # the plane and bends the yaw toward their side
   fuse_heading: false      # true: the SfM's yaw since its keyframe updates the fusion's heading
                            # (gated; degraded bits 2/3 when missing or rejected). Off by default:
-                           # on curves the SfM still under-reads the yaw (bench_sfm), and the
-                           # fused heading is better from the rails' curvature alone. The SfM
-                           # runs and fills the CSV's sfm_* columns either way
+                           # fused, the SfM still makes the yaw rate worse than the rails'
+                           # curvature alone (bench_sfm). The SfM runs and fills the CSV's sfm_*
+                           # columns either way
 
 # The AprilTag detector on the tag camera's frames (src/tags).
 tags:

@@ -281,6 +281,8 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.point_sigma_px = m.number("point_sigma_px", p.point_sigma_px, Range::closed(0.001, 10.0));
     p.ground_tolerance_px =
         m.number("ground_tolerance_px", p.ground_tolerance_px, Range::closed(0.0, 50.0));
+    p.ground_half_width_m =
+        m.number("ground_half_width_m", p.ground_half_width_m, Range::closed(0.3, 20.0));
     p.fuse_heading = m.boolean("fuse_heading", p.fuse_heading);
     m.finish();
   }

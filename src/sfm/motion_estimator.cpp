@@ -95,7 +95,12 @@ bool groundResidual(const Eigen::Vector2d& start, const Eigen::Vector2d& end,
   const Eigen::Vector3d xs(start.x(), start.y(), 1.0);
   const double g = p.ground_up.dot(xs);
   if (g >= -1e-6) return false;
-  const Eigen::Vector3d Y = (p.height_m / -g) * xs - scale * T;
+  const Eigen::Vector3d X = (p.height_m / -g) * xs;
+  if (p.bed_half_width_m > 0.0) {
+    const Eigen::Vector3d v = p.kf_to_vehicle * X + p.kf_centre;
+    if (std::abs(v.y() - 0.5 * p.curvature * v.x() * v.x()) > p.bed_half_width_m) return false;
+  }
+  const Eigen::Vector3d Y = X - scale * T;
   if (Y.z() <= 1e-6) return false;
   const Eigen::Vector3d xe(end.x(), end.y(), 1.0);
   const Eigen::Vector3d m = Rct * xe;
@@ -512,12 +517,22 @@ int MotionEstimator::solve(std::vector<Match>& set, const MotionPrediction& p, b
       normal.noalias() += wa * Ja.transpose() * Ja;
       g.noalias() += wa * Ja.transpose() * a;
     }
-    // The correlator's direction of motion as a prior on T's two free components.
-    const Eigen::Vector2d rp(p1.dot(T), p2.dot(T));
-    Eigen::Matrix2d Jp;
-    Jp << p1.dot(b1), p1.dot(b2), p2.dot(b1), p2.dot(b2);
-    normal.block<2, 2>(3, 3).noalias() += inv_var_dir * Jp.transpose() * Jp;
-    g.segment<2>(3).noalias() += inv_var_dir * Jp.transpose() * rp;
+    // The correlator's direction of motion as a prior on T's two free components, turned
+    // with the yaw estimated so far: the chord of the arc (see MotionPrediction::dT_dyaw).
+    const Eigen::AngleAxisd turn_aa(R * p.R.transpose());
+    const Eigen::Vector3d turn = turn_aa.angle() * turn_aa.axis();
+    const Eigen::Vector3d t_yaw = p.T + p.dT_dyaw * p.yaw_axis.dot(turn);
+    const Eigen::Vector3d u = t_yaw.normalized();
+    const Eigen::Vector3d du =
+        (Eigen::Matrix3d::Identity() - u * u.transpose()) * p.dT_dyaw / t_yaw.norm();
+    Eigen::Matrix<double, 2, 3> P;
+    P << p1.transpose(), p2.transpose();
+    const Eigen::Vector2d rp = P * (T - u);
+    Eigen::Matrix<double, 2, 6> Jp = Eigen::Matrix<double, 2, 6>::Zero();
+    Jp.leftCols<3>() = -(P * du) * p.yaw_axis.transpose();
+    Jp.middleCols<2>(3) = P * B;
+    normal.noalias() += inv_var_dir * Jp.transpose() * Jp;
+    g.noalias() += inv_var_dir * Jp.transpose() * rp;
     // And its travel, loosely, as the scale of the ground's transfer.
     normal(5, 5) += inv_var_scale;
     g(5) += inv_var_scale * (scale - baseline);
@@ -534,6 +549,23 @@ int MotionEstimator::solve(std::vector<Match>& set, const MotionPrediction& p, b
     }
   }
   return it;
+}
+
+double MotionEstimator::cost(const Eigen::Matrix3d& R, const Eigen::Vector3d& T, double scale,
+                             const MotionPrediction& p, double* epipolar) const {
+  const Eigen::Matrix3d Rt = R.transpose();
+  const Eigen::Vector3d t = T.normalized();
+  double e2 = 0.0, a2 = 0.0;
+  for (const Match& m : final_) {
+    double r = 0.0;
+    if (epipolarResidual(m.start, m.end, Rt, t, f_, r, nullptr, nullptr)) e2 += r * r;
+    double a = 0.0;
+    if (m.ground &&
+        groundResidual(m.start, m.end, Rt, t, scale, p, f_, a, nullptr, nullptr, nullptr))
+      a2 += a * a;
+  }
+  if (epipolar) *epipolar = e2;
+  return e2 + a2;
 }
 
 void MotionEstimator::finish(const MotionPrediction& p, const Normal& normal) {

@@ -55,6 +55,20 @@ struct MotionPrediction {
   Eigen::Vector3d ground_up{0.0, -1.0, 0.0};
   double height_m = 2.6;
   double sigma_z = 0.0;  // the correlator's along-track sigma, m
+  // How the predicted travel follows the vehicle's yaw since the keyframe: a vehicle held by
+  // the rails moves along the chord of its arc, at half its turn, so the direction of motion is
+  // not free beside the rotation. dT_dyaw: d T / d yaw (keyframe camera, m/rad); yaw_axis: the
+  // vehicle's yaw as a rotation of the current camera (a small rotation w, R = exp(w) R_pred,
+  // turns the vehicle by yaw_axis . w). Zero: the direction prior stays at T.
+  Eigen::Vector3d dT_dyaw = Eigen::Vector3d::Zero();
+  Eigen::Vector3d yaw_axis = Eigen::Vector3d::Zero();
+  // The track bed, where the ground plane holds: within bed_half_width_m of the track's centre
+  // line, which runs from the keyframe's vehicle origin with the curvature given (1/m, + left).
+  // kf_to_vehicle / kf_centre: the keyframe camera in the keyframe's vehicle axes. 0: anywhere.
+  double bed_half_width_m = 0.0;
+  double curvature = 0.0;
+  Eigen::Matrix3d kf_to_vehicle = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d kf_centre = Eigen::Vector3d::Zero();
 };
 
 struct MotionEstimate {
@@ -114,6 +128,11 @@ class MotionEstimator {
   int candidateCount(int kf_index) const {
     return candidate_count_[static_cast<std::size_t>(kf_index)];
   }
+  const MotionEstimate& last() const { return out_; }
+  // The final pass's cost (sum of squared residuals over point_sigma, without the priors) of
+  // the last estimate's matches at a given motion: for benchmarks comparing it at the truth.
+  double cost(const Eigen::Matrix3d& R, const Eigen::Vector3d& T, double scale,
+              const MotionPrediction& p, double* epipolar = nullptr) const;
 
  private:
   MotionEstimator() = default;

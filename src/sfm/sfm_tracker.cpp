@@ -42,15 +42,31 @@ MotionPrediction SfmTracker::predict(const SfmFrame& in) const {
   const Eigen::Matrix3d Cn = cameraToVehicle(in.mount);
   // Vehicle now -> vehicle at the keyframe: the predicted turn. The travel runs along the arc,
   // i.e. along the chord at half the turn.
-  const Eigen::Matrix3d B = rotationZ(yaw_since_kf_);
   const double ds = in.s_m - kf_.s_m;
-  const Eigen::Vector3d chord(ds * std::cos(0.5 * yaw_since_kf_),
-                              ds * std::sin(0.5 * yaw_since_kf_), 0.0);
   const Eigen::Vector3d ck = cameraCentreInVehicle(kf_.mount);
-  const Eigen::Vector3d cn = chord + B * cameraCentreInVehicle(in.mount);
+  const Eigen::Vector3d c_in = cameraCentreInVehicle(in.mount);
+  auto travel = [&](double yaw) {
+    const Eigen::Vector3d chord(ds * std::cos(0.5 * yaw), ds * std::sin(0.5 * yaw), 0.0);
+    return Eigen::Vector3d(Ck.transpose() * (chord + rotationZ(yaw) * c_in - ck));
+  };
+  const Eigen::Matrix3d B = rotationZ(yaw_since_kf_);
   MotionPrediction p;
   p.R = Cn.transpose() * B.transpose() * Ck;
-  p.T = Ck.transpose() * (cn - ck);
+  p.T = travel(yaw_since_kf_);
+  // The chord turns with the yaw (d/dyaw of travel(), exact for the arc): R's yaw and T's
+  // direction are estimated together, not traded against each other.
+  const Eigen::Vector3d d_chord(-0.5 * ds * std::sin(0.5 * yaw_since_kf_),
+                                0.5 * ds * std::cos(0.5 * yaw_since_kf_), 0.0);
+  Eigen::Matrix3d z_cross = Eigen::Matrix3d::Zero();  // d Rz(yaw) / d yaw = [z]x Rz(yaw)
+  z_cross(0, 1) = -1.0;
+  z_cross(1, 0) = 1.0;
+  const Eigen::Matrix3d dB = z_cross * B;
+  p.dT_dyaw = Ck.transpose() * (d_chord + dB * c_in);
+  p.yaw_axis = -(Cn.transpose() * Eigen::Vector3d::UnitZ());
+  p.bed_half_width_m = params_.ground_half_width_m;
+  p.curvature = std::abs(ds) > 1e-3 ? yaw_since_kf_ / ds : 0.0;
+  p.kf_to_vehicle = Ck;
+  p.kf_centre = ck;
   p.ground_up = Ck.transpose() * Eigen::Vector3d::UnitZ();
   p.height_m = ck.z();
   p.sigma_z = in.sigma_z;

@@ -5,6 +5,7 @@
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
@@ -219,6 +220,100 @@ TEST(SfmEstimator, RecoversKnownRotationsOnRenderedPairs) {
     EXPECT_LT(w.dot(e.rotation_cov.inverse() * w), 4.0 * 4.0 * 3.0);
     EXPECT_LT(std::acos(std::min(1.0, e.direction.dot(truth.T.normalized()))), 0.005);
   }
+}
+
+// The ground plane's transfer is used on the track bed only (sfm.ground_half_width_m): beside
+// it stand the feet of poles, walls and slopes, close enough to the plane to pass its tolerance.
+// On curve-r800 those, more on one side, bent the yaw of the straight by 0.2 .. 2.6 mrad.
+TEST(SfmEstimator, GroundTransferOnlyOnTheTrackBed) {
+  Config c = defaultConfig();
+  const CameraModel& cam = c.track.model;
+  auto fx = FeatureExtractor::create(cam, c.sfm);
+  auto est = MotionEstimator::create(cam, c.sfm);
+  ASSERT_TRUE(fx && est);
+  const cv::Mat kf_image = texture(1280, 1024, 13);
+  const CameraMotion truth = cameraMotion(cam.mount, 1.0, 0.002, 0.0, 0.0);
+  const cv::Mat cur_image = render(kf_image, cam, scene(cam.mount, 1e6), truth);
+  Pair p = extractPair(*fx, kf_image, cur_image, c.sfm.max_features);
+  MotionPrediction pred = predictionFor(cam.mount, truth);
+  pred.kf_to_vehicle = cameraToVehicle(cam.mount);
+  pred.kf_centre = cameraCentreInVehicle(cam.mount);
+  pred.curvature = 0.002;  // 1/500 m
+  // Where a keyframe feature's ray meets the ground, from the track's centre line.
+  auto lateral = [&](const Match& m) {
+    const Eigen::Vector3d xs(m.start.x(), m.start.y(), 1.0);
+    const double g = pred.ground_up.dot(xs);
+    if (g >= -1e-6) return std::numeric_limits<double>::infinity();
+    const Eigen::Vector3d v = pred.kf_to_vehicle * ((pred.height_m / -g) * xs) + pred.kf_centre;
+    return std::abs(v.y() - 0.5 * pred.curvature * v.x() * v.x());
+  };
+  int ground_beside = 0, ground_on_bed = 0, beside = 0;
+  for (const double half_width : {0.0, 1.0}) {
+    pred.bed_half_width_m = half_width;
+    const MotionEstimate& e = est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, pred);
+    ASSERT_TRUE(e.valid) << e.status;
+    EXPECT_LT(rotationError(e.R, truth.R), 1.5e-4) << "half width " << half_width;
+    for (const Match& m : est->matches()) {
+      const bool on_bed = lateral(m) <= 1.0;
+      if (half_width == 0.0) {
+        ground_beside += m.ground && !on_bed ? 1 : 0;
+      } else {
+        beside += on_bed ? 0 : 1;
+        ground_on_bed += m.ground ? 1 : 0;
+        EXPECT_FALSE(m.ground && !on_bed) << "a ground match " << lateral(m) << " m beside";
+      }
+    }
+  }
+  std::printf(
+      "ground matches beside the bed without the limit: %d; with it: 0 of %d beside, %d on it\n",
+      ground_beside, beside, ground_on_bed);
+  // The case shows both sides: without the limit the ground beyond 1 m is used too.
+  EXPECT_GT(ground_beside, 20);
+  EXPECT_GT(beside, 20);
+  EXPECT_GT(ground_on_bed, 20);
+}
+
+// A vehicle held by the rails moves along the chord of its arc: the direction prior turns with
+// the yaw being estimated (MotionPrediction::dT_dyaw), so a prediction short of the turn does
+// not hold the direction, and with it the yaw, back.
+TEST(SfmEstimator, DirectionPriorFollowsTheEstimatedTurn) {
+  Config c = defaultConfig();
+  c.sfm.direction_prior_sigma_rad = 2e-4;  // tight: the prior decides the direction
+  const CameraModel& cam = c.track.model;
+  auto fx = FeatureExtractor::create(cam, c.sfm);
+  auto est = MotionEstimator::create(cam, c.sfm);
+  ASSERT_TRUE(fx && est);
+  const cv::Mat kf_image = texture(1280, 1024, 17);
+  const double ds = 1.5, yaw = 0.006;
+  const CameraMotion truth = cameraMotion(cam.mount, ds, yaw, 0.0, 0.0);
+  const cv::Mat cur_image = render(kf_image, cam, scene(cam.mount, 1e6), truth);
+  Pair p = extractPair(*fx, kf_image, cur_image, c.sfm.max_features);
+  // Predicted: 3/4 of the turn (the first pass's tolerance allows no less), so the chord
+  // 0.75 mrad right of the true one.
+  const double yaw_pred = 0.75 * yaw;
+  const CameraMotion predicted = cameraMotion(cam.mount, ds, yaw_pred, 0.0, 0.0);
+  MotionPrediction pred = predictionFor(cam.mount, predicted);
+  const Eigen::Matrix3d C = cameraToVehicle(cam.mount);
+  const double h = 1e-6;
+  pred.dT_dyaw = (cameraMotion(cam.mount, ds, yaw_pred + h, 0.0, 0.0).T - predicted.T) / h;
+  pred.yaw_axis = -(C.transpose() * Eigen::Vector3d::UnitZ());
+  auto yawError = [&](const MotionEstimate& e) {
+    const Eigen::Matrix3d B = C * e.R.transpose() * C.transpose();
+    return std::atan2(B(1, 0), B(0, 0)) - yaw;
+  };
+  const MotionEstimate& chord = est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, pred);
+  ASSERT_TRUE(chord.valid) << chord.status;
+  const double chord_err = yawError(chord);
+  pred.dT_dyaw.setZero();
+  pred.yaw_axis.setZero();
+  const MotionEstimate& fixed = est->estimate(p.kf, p.kf_gray, p.cur, p.cur_gray, pred);
+  ASSERT_TRUE(fixed.valid) << fixed.status;
+  const double fixed_err = yawError(fixed);
+  std::printf(
+      "yaw error: prior along the chord %.1f urad, prior held at the prediction %.1f urad\n",
+      chord_err * 1e6, fixed_err * 1e6);
+  EXPECT_LT(std::abs(chord_err), 1e-4) << "fixed " << fixed_err;
+  EXPECT_GT(std::abs(fixed_err), 3.0 * std::abs(chord_err)) << "chord " << chord_err;
 }
 
 TEST(SfmEstimator, EpipoleFilterKeepsTheTrueMatchAmongLookAlikes) {
@@ -526,6 +621,8 @@ TEST(SfmConfig, BadValuesAreRejectedWithFileLineAndKey) {
             "test.yaml:11: sfm.fast_threshold: must be in [1, 200], got -3");
   EXPECT_EQ(errorOf("  min_baseline_m: nope\n"),
             "test.yaml:11: sfm.min_baseline_m: expected a number, got 'nope'");
+  EXPECT_EQ(errorOf("  ground_half_width_m: 0.1\n"),
+            "test.yaml:11: sfm.ground_half_width_m: must be in [0.3, 20], got 0.1");
   EXPECT_EQ(errorOf("  gn_iterations: 3\n"), "accepted");
   // A budget smaller than the grid is refused by the module itself.
   Config c = defaultConfig();
