@@ -15,7 +15,7 @@ namespace {
 // cell is small against the corners a textured track bed has. Positions stay full-resolution
 // pixels; the matcher refines the end points to sub-pixel anyway.
 constexpr int kStride = 2;
-static_assert(kStride == 2, "the vector pre-test keeps every second lane");
+static_assert(kStride == 2, "the vector tests run on the even columns");
 
 // The fixed sampling pattern of the binary test: pairs drawn once from an isotropic Gaussian
 // (sigma = 31/5, ORB's patch of 31) by a fixed integer sequence, the same on every run and
@@ -79,21 +79,24 @@ Expected<FeatureExtractor> FeatureExtractor::create(const CameraModel& camera,
   const int circle[16][2] = {{0, -3}, {1, -3},  {2, -2},  {3, -1}, {3, 0},  {3, 1},
                              {2, 2},  {1, 3},   {0, 3},   {-1, 3}, {-2, 2}, {-3, 1},
                              {-3, 0}, {-3, -1}, {-2, -2}, {-1, -3}};
-  for (int i = 0; i < 16; ++i)
+  for (int i = 0; i < 16; ++i) {
     e.ring_[static_cast<std::size_t>(i)] = circle[i][0] + circle[i][1] * stride;
+    // Around an even column: an even offset in the even columns' plane, an odd one in the odd.
+    const int dx = circle[i][0], plane = dx & 1;
+    e.ring_plane_[static_cast<std::size_t>(i)] = plane;
+    e.ring_half_[static_cast<std::size_t>(i)] =
+        (dx - plane) / 2 + circle[i][1] * ((camera.width + 1) / 2);
+  }
+  e.even_cols_ = cv::Mat::zeros(camera.height, (camera.width + 1) / 2, CV_8UC1);
+  e.odd_cols_ = cv::Mat::zeros(camera.height, (camera.width + 1) / 2, CV_8UC1);
   e.pattern_ = makePattern();
-  // The integral image has width + 1 columns; the 5x5 box at (x, y) is
-  // I(y + 3, x + 3) - I(y - 2, x + 3) - I(y + 3, x - 2) + I(y - 2, x - 2).
-  const int istride = camera.width + 1;
-  auto corners = [istride](int x, int y) {
-    return std::array<int, 4>{(y + 3) * istride + x + 3, (y - 2) * istride + x + 3,
-                              (y + 3) * istride + x - 2, (y - 2) * istride + x - 2};
-  };
+  // Each test point is one 5x5 box sum, an element of the box image.
   for (std::size_t i = 0; i < e.pattern_.size(); ++i) {
     const auto& t = e.pattern_[i];
-    e.box_offsets_[i] = {corners(t[0], t[1]), corners(t[2], t[3])};
+    e.box_offsets_[i] = {t[1] * camera.width + t[0], t[3] * camera.width + t[2]};
   }
-  e.integral_.create(camera.height + 1, camera.width + 1, CV_32S);
+  e.boxes_ = cv::Mat::zeros(camera.height, camera.width, CV_16UC1);
+  e.column_sums_.assign(static_cast<std::size_t>(camera.width) + 16, 0);
   e.score_ = cv::Mat::zeros(camera.height, camera.width, CV_32S);
   const std::size_t lattice = static_cast<std::size_t>(camera.width / kStride + 1) *
                               static_cast<std::size_t>(camera.height / kStride + 1);
@@ -116,7 +119,7 @@ void FeatureExtractor::extract(const cv::Mat& image, cv::Mat& gray, FeatureSet& 
   } else {
     image.copyTo(gray);
   }
-  cv::integral(gray, integral_, CV_32S);
+  boxSums(gray);
   detect(gray);
   out.clear();
   for (const Feature& f : kept_) {
@@ -135,48 +138,124 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   const int t = params_.fast_threshold;
   const int w = gray.cols, h = gray.rows;
   const int x_end = w - kBorder;
+  // The lattice columns are even: the vector tests run on the image split into its even and
+  // odd columns, so that all 16 lanes of a vector are lattice points.
+#if CV_SIMD128
+  const int half = (w + 1) / 2;
+  for (int y = kBorder - 3; y < h - kBorder + 3; ++y) {
+    const std::uint8_t* src = gray.ptr<std::uint8_t>(y);
+    std::uint8_t* even = even_cols_.ptr<std::uint8_t>(y);
+    std::uint8_t* odd = odd_cols_.ptr<std::uint8_t>(y);
+    int i = 0;
+    for (; 2 * i + 32 <= w; i += 16) {
+      cv::v_uint8x16 a, b;
+      cv::v_load_deinterleave(src + 2 * i, a, b);
+      cv::v_store(even + i, a);
+      cv::v_store(odd + i, b);
+    }
+    for (; i < half; ++i) {
+      even[i] = src[2 * i];
+      odd[i] = 2 * i + 1 < w ? src[2 * i + 1] : 0;
+    }
+  }
+#endif
+  const int lattice_end = (x_end - kBorder + 1) / 2;  // lattice columns: kBorder + 2 k < x_end
   for (int y = kBorder; y < h - kBorder; y += kStride) {
     const std::uint8_t* row = gray.ptr<std::uint8_t>(y);
     // A run of 9 on the circle holds one of pixels 0, 8 and one of 4, 12, all brighter or all
-    // darker than the centre: tested for 16 pixels at once, the rest only where that holds.
-    // (Integer compares: the same result with or without the vector unit.)
-    for (int x0 = kBorder; x0 < x_end; x0 += 16) {
+    // darker than the centre: tested for 16 lattice points at once, the rest only where that
+    // holds. (Integer compares: the same result with or without the vector unit.)
+    for (int k0 = 0; k0 < lattice_end; k0 += 16) {
+      const int x0 = kBorder + 2 * k0;
       std::uint32_t lanes = 0xFFFFu;
 #if CV_SIMD128
-      if (x0 + 16 <= x_end) {
-        const std::uint8_t* q = row + x0;
-        const cv::v_uint8x16 c = cv::v_load(q);
+      if (k0 + 16 <= lattice_end) {
+        const int i0 = x0 / 2;
+        const std::uint8_t* planes[2] = {even_cols_.ptr<std::uint8_t>(y) + i0,
+                                         odd_cols_.ptr<std::uint8_t>(y) + i0};
+        auto ring = [&](int r) {
+          const auto k = static_cast<std::size_t>(r);
+          return cv::v_load(planes[ring_plane_[k]] + ring_half_[k]);
+        };
+        const cv::v_uint8x16 c = cv::v_load(planes[0]);
         const cv::v_uint8x16 tv = cv::v_setall_u8(static_cast<std::uint8_t>(t));
         const cv::v_uint8x16 hi = c + tv, lo = c - tv;  // saturating
-        const cv::v_uint8x16 a0 = cv::v_load(q + ring_[0]), a8 = cv::v_load(q + ring_[8]);
-        const cv::v_uint8x16 a4 = cv::v_load(q + ring_[4]), a12 = cv::v_load(q + ring_[12]);
+        const cv::v_uint8x16 a0 = ring(0), a8 = ring(8), a4 = ring(4), a12 = ring(12);
         // Saturation makes "> 255" and "< 0" impossible, as in the scalar test.
         const cv::v_uint8x16 bright = ((a0 > hi) | (a8 > hi)) & ((a4 > hi) | (a12 > hi));
         const cv::v_uint8x16 dark = ((a0 < lo) | (a8 < lo)) & ((a4 < lo) | (a12 < lo));
-        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark)) & 0x5555u;
+        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark));
         if (lanes != 0) {
-          // The full segment test for the 16 at once: the longest run of brighter (darker)
-          // pixels around the circle, counted over 24 steps (every run of 9 starts in the
-          // first 16). Exactly the scalar test below, which then only sees corners.
-          const cv::v_uint8x16 one = cv::v_setall_u8(1), nine = cv::v_setall_u8(9);
-          cv::v_uint8x16 run_b = cv::v_setzero_u8(), run_d = cv::v_setzero_u8();
-          cv::v_uint8x16 max_b = run_b, max_d = run_d;
-          for (int i = 0; i < 24; ++i) {
-            const cv::v_uint8x16 v = cv::v_load(q + ring_[static_cast<std::size_t>(i & 15)]);
-            run_b = (run_b + one) & (v > hi);
-            run_d = (run_d + one) & (v < lo);
-            max_b = cv::v_max(max_b, run_b);
-            max_d = cv::v_max(max_d, run_d);
+          // The ring's comparisons once, for both tests below.
+          cv::v_uint8x16 rb[16], rd[16];
+          for (int i = 0; i < 16; ++i) {
+            const cv::v_uint8x16 v = ring(i);
+            rb[i] = v > hi;
+            rd[i] = v < lo;
           }
-          const cv::v_uint8x16 corner = (max_b >= nine) | (max_d >= nine);
-          lanes &= static_cast<std::uint32_t>(cv::v_signmask(corner));
+          // A run of 9 holds 4 cyclically consecutive of the 8 even ring pixels.
+          cv::v_uint8x16 pb[8], pd[8];
+          for (int i = 0; i < 8; ++i) {
+            pb[i] = rb[2 * i] & rb[(2 * i + 2) & 15];
+            pd[i] = rd[2 * i] & rd[(2 * i + 2) & 15];
+          }
+          cv::v_uint8x16 any = cv::v_setzero_u8();
+          for (int i = 0; i < 8; ++i)
+            any = any | (pb[i] & pb[(i + 2) & 7]) | (pd[i] & pd[(i + 2) & 7]);
+          lanes &= static_cast<std::uint32_t>(cv::v_signmask(any));
+          if (lanes != 0) {
+            // The full segment test for the 16 at once: the longest run of brighter (darker)
+            // pixels around the circle, counted over 24 steps (every run of 9 starts in the
+            // first 16). Exactly the scalar test below, which then only sees corners.
+            const cv::v_uint8x16 one = cv::v_setall_u8(1);
+            cv::v_uint8x16 run_b = cv::v_setzero_u8(), run_d = cv::v_setzero_u8();
+            cv::v_uint8x16 max_b = run_b, max_d = run_d;
+            for (int i = 0; i < 24; ++i) {
+              run_b = (run_b + one) & rb[i & 15];
+              run_d = (run_d + one) & rd[i & 15];
+              max_b = cv::v_max(max_b, run_b);
+              max_d = cv::v_max(max_d, run_d);
+            }
+            const cv::v_uint8x16 nine = cv::v_setall_u8(9);
+            const cv::v_uint8x16 is_bright = max_b >= nine;
+            lanes &= static_cast<std::uint32_t>(cv::v_signmask(is_bright | (max_d >= nine)));
+            if (lanes != 0) {
+              // The scores for the 16 at once: the contrast beyond the threshold summed over
+              // the ring (saturating differences are the scalar max(0, .); no corner of a kind
+              // exists where its bound saturated, so its sums are exact).
+              cv::v_uint16x8 sb0 = cv::v_setzero_u16(), sb1 = sb0, sd0 = sb0, sd1 = sb0;
+              for (int i = 0; i < 16; ++i) {
+                const cv::v_uint8x16 v = ring(i);
+                cv::v_uint16x8 a, b;
+                cv::v_expand(v - hi, a, b);
+                sb0 = sb0 + a;
+                sb1 = sb1 + b;
+                cv::v_expand(lo - v, a, b);
+                sd0 = sd0 + a;
+                sd1 = sd1 + b;
+              }
+              std::array<std::uint16_t, 16> sb{}, sd{};
+              cv::v_store(sb.data(), sb0);
+              cv::v_store(sb.data() + 8, sb1);
+              cv::v_store(sd.data(), sd0);
+              cv::v_store(sd.data() + 8, sd1);
+              const auto bright_lanes = static_cast<std::uint32_t>(cv::v_signmask(is_bright));
+              for (; lanes != 0; lanes &= lanes - 1) {
+                const int lane = __builtin_ctz(lanes);
+                const int x = x0 + 2 * lane;
+                const auto l = static_cast<std::size_t>(lane);
+                const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[l] : sd[l], 1);
+                corners_.push_back({x, y, score});
+                score_.at<int>(y, x) = score;
+              }
+            }
+          }
         }
+        continue;
       }
 #endif
-      // Only the lattice columns (x - kBorder even).
-      lanes &= 0x5555u;
       for (; lanes != 0; lanes &= lanes - 1) {
-        const int x = x0 + __builtin_ctz(lanes);
+        const int x = x0 + 2 * __builtin_ctz(lanes);
         if (x >= x_end) break;
         const std::uint8_t* p = row + x;
         const int c = p[0];
@@ -258,16 +337,53 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   std::sort(kept_.begin(), kept_.end(), strongerThan);
 }
 
+void FeatureExtractor::boxSums(const cv::Mat& gray) {
+  // The 5x5 sums around every pixel the descriptors reach (2 .. size - 3), exact in 16 bits
+  // (25 x 255 < 65536): the sum of 5 rows per column, then of 5 columns. By hand rather than
+  // cv::boxFilter, which builds a filter engine on the heap on every call.
+  const int w = gray.cols, h = gray.rows;
+  std::uint16_t* col = column_sums_.data();
+  for (int y = 2; y < h - 2; ++y) {
+    const std::uint8_t* r[5];
+    for (int k = 0; k < 5; ++k) r[k] = gray.ptr<std::uint8_t>(y - 2 + k);
+    int x = 0;
+#if CV_SIMD128
+    for (; x + 16 <= w; x += 16) {
+      cv::v_uint16x8 lo = cv::v_setzero_u16(), hi = cv::v_setzero_u16();
+      for (const std::uint8_t* row : r) {
+        cv::v_uint16x8 a, b;
+        cv::v_expand(cv::v_load(row + x), a, b);
+        lo = lo + a;
+        hi = hi + b;
+      }
+      cv::v_store(col + x, lo);
+      cv::v_store(col + x + 8, hi);
+    }
+#endif
+    for (; x < w; ++x)
+      col[x] = static_cast<std::uint16_t>(r[0][x] + r[1][x] + r[2][x] + r[3][x] + r[4][x]);
+    std::uint16_t* out = boxes_.ptr<std::uint16_t>(y);
+    x = 2;
+#if CV_SIMD128
+    for (; x + 8 + 2 <= w; x += 8) {
+      const std::uint16_t* c = col + x - 2;
+      cv::v_store(out + x, cv::v_load(c) + cv::v_load(c + 1) + cv::v_load(c + 2) +
+                               cv::v_load(c + 3) + cv::v_load(c + 4));
+    }
+#endif
+    for (; x < w - 2; ++x)
+      out[x] =
+          static_cast<std::uint16_t>(col[x - 2] + col[x - 1] + col[x] + col[x + 1] + col[x + 2]);
+  }
+}
+
 void FeatureExtractor::describe(const Feature& f, Descriptor& d) const {
-  // Box sums by the precomputed corner offsets of each test point in the integral image.
-  const int* base = integral_.ptr<int>(f.y) + f.x;
-  auto box = [base](const std::array<int, 4>& o) {
-    return base[o[0]] - base[o[1]] - base[o[2]] + base[o[3]];
-  };
+  // Box sums by the precomputed offsets of each test point in the box image.
+  const std::uint16_t* base = boxes_.ptr<std::uint16_t>(f.y) + f.x;
   d = {};
   for (std::size_t i = 0; i < box_offsets_.size(); ++i) {
     const auto& t = box_offsets_[i];
-    const bool bit = box(t[0]) < box(t[1]);
+    const bool bit = base[t[0]] < base[t[1]];
     d[i >> 6] |= static_cast<std::uint64_t>(bit) << (i & 63);
   }
 }

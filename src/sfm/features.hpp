@@ -83,11 +83,17 @@ class FeatureExtractor {
   SfmParams params_;
   int cells_ = 0, per_cell_ = 0;
   std::array<int, 16> ring_{};  // offsets of the FAST circle in the 8-bit image
+  // The same around an even column in the planes of the even and odd columns: which plane, and
+  // the offset in it.
+  std::array<int, 16> ring_plane_{}, ring_half_{};
+  cv::Mat even_cols_, odd_cols_;
   std::array<std::array<std::int8_t, 4>, 256> pattern_{};  // x1 y1 x2 y2 of each bit
-  // Per bit, the integral image's four corner offsets of each of its two boxes.
-  std::array<std::array<std::array<int, 4>, 2>, 256> box_offsets_{};
-  cv::Mat integral_;  // CV_32S box sums
-  cv::Mat score_;     // CV_32S, 0 off corners
+  void boxSums(const cv::Mat& gray);
+  // Per bit, the offsets of its two boxes in the box image.
+  std::array<std::array<int, 2>, 256> box_offsets_{};
+  cv::Mat boxes_;  // CV_16U, the 5x5 sum around each pixel
+  std::vector<std::uint16_t> column_sums_;
+  cv::Mat score_;  // CV_32S, 0 off corners
   std::vector<Feature> corners_, kept_, cell_sorted_;
   std::vector<int> cell_count_, cell_start_;
 };

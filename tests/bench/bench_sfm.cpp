@@ -159,6 +159,7 @@ struct Row {
   double heading_err = std::nan(""), heading_err_nosfm = std::nan("");
   double sfm_heading_err = std::nan("");  // SfM alone, chained over its keyframes
   Consistency sfm_3s, fused_3s, base_3s_unused;
+  std::vector<double> sfm_z;  // |yaw error| / reported sigma, per valid SfM frame
   std::size_t sfm_valid = 0, sfm_measurable = 0, base_ok = 0, base_tried = 0;
   std::size_t gated_out = 0;
   double kept = 0.0, rejected = 0.0;
@@ -359,6 +360,7 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       const double err = r.yaw_rad - (truth_heading - truth_kf);
       row.sfm_rate.add(err / span);
       row.sfm_3s.add(err, std::sqrt(r.var_yaw));
+      if (r.var_yaw > 0.0) row.sfm_z.push_back(std::abs(err) / std::sqrt(r.var_yaw));
       sfm_chain = sfm_chain_at_kf + r.yaw_rad;
     }
     if (r.measurable) {
@@ -598,6 +600,14 @@ int main(int argc, char** argv) {
       "travel, yaw rate and body motion; base: findEssentialMat RANSAC + "
       "recoverPose on the same feature sets; head: fused heading error at the end; sfmch: "
       "SfM rotations chained over keyframes)\n");
+  fmt::print(
+      "\n== SfM yaw error in its own sigmas (|error| / sigma: 3 covers 99.7 % of a Gaussian)\n");
+  fmt::print("{:<14} {:>7} {:>7} {:>7} {:>7} {:>7}\n", "scenario", "p50", "p90", "p95", "p99",
+             "max");
+  for (const Row& r : rows)
+    fmt::print("{:<14} {:>7.2f} {:>7.2f} {:>7.2f} {:>7.2f} {:>7.2f}\n", r.scenario,
+               percentile(r.sfm_z, 50.0), percentile(r.sfm_z, 90.0), percentile(r.sfm_z, 95.0),
+               percentile(r.sfm_z, 99.0), percentile(r.sfm_z, 100.0));
   fmt::print(
       "\n== Time per frame, ms (SfM on one OpenCV thread; baseline includes its matching)\n");
   fmt::print("{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "scenario", "sfm_med", "sfm_p99",
