@@ -158,8 +158,11 @@ sfm:
   direction_prior_sigma_rad: 0.02  # how far the estimated direction of motion may leave the
                            # correlator's, 1 sigma, rad (1e-6 .. 1): keeps the ground plane's
                            # near-degenerate rotation/translation split apart
-  point_sigma_px: 0.3      # floor of the end-point error used for the covariance, pixels
-                           # (0.001 .. 10)
+  point_sigma_px: 0.4      # floor of the end-point error used for the covariance, pixels
+                           # (0.001 .. 10). The fitted residuals are about 0.2 px, but their
+                           # errors are not independent (blur, the patch's change of scale):
+                           # 0.4 makes the yaw's reported sigma match its error on bench_sfm's
+                           # curve (median |error| 0.66 sigma, 99.4 % within 3 sigma)
   ground_tolerance_px: 1.0 # a match on the ground also constrains the position along its
                            # epipolar line through the known ground plane (mount height and
                            # pitch, the correlator's travel); kept within this many pixels of it

@@ -76,7 +76,7 @@ struct SfmParams {
   int keyframe_max_frames = 30;        // and at most this many frames
   int gn_iterations = 8;               // Gauss-Newton iterations per pass
   double direction_prior_sigma_rad = 0.02;  // weight of the correlator's direction of motion
-  double point_sigma_px = 0.3;              // floor of the end-point error for the covariance
+  double point_sigma_px = 0.4;              // floor of the end-point error for the covariance
   double ground_tolerance_px = 1.0;         // ground-plane transfer residual kept within; 0: unused
   double ground_half_width_m = 1.7;         // the ground plane is trusted this far beside the track
   bool fuse_heading = false;                // feed the SfM's yaw into the fusion's heading
