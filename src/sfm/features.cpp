@@ -146,7 +146,7 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
     const std::uint8_t* src = gray.ptr<std::uint8_t>(y);
     std::uint8_t* even = even_cols_.ptr<std::uint8_t>(y);
     std::uint8_t* odd = odd_cols_.ptr<std::uint8_t>(y);
-    int i = 0;
+    std::ptrdiff_t i = 0;
     for (; 2 * i + 32 <= w; i += 16) {
       cv::v_uint8x16 a, b;
       cv::v_load_deinterleave(src + 2 * i, a, b);
@@ -195,12 +195,12 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
           }
           // A run of 9 holds 4 cyclically consecutive of the 8 even ring pixels.
           cv::v_uint8x16 pb[8], pd[8];
-          for (int i = 0; i < 8; ++i) {
+          for (std::size_t i = 0; i < 8; ++i) {
             pb[i] = rb[2 * i] & rb[(2 * i + 2) & 15];
             pd[i] = rd[2 * i] & rd[(2 * i + 2) & 15];
           }
           cv::v_uint8x16 any = cv::v_setzero_u8();
-          for (int i = 0; i < 8; ++i)
+          for (std::size_t i = 0; i < 8; ++i)
             any = any | (pb[i] & pb[(i + 2) & 7]) | (pd[i] & pd[(i + 2) & 7]);
           lanes &= static_cast<std::uint32_t>(cv::v_signmask(any));
           if (lanes != 0) {
