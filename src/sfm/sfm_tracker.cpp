@@ -45,16 +45,14 @@ MotionPrediction SfmTracker::predict(const SfmFrame& in) const {
   const double ds = in.s_m - kf_.s_m;
   const Eigen::Vector3d ck = cameraCentreInVehicle(kf_.mount);
   const Eigen::Vector3d c_in = cameraCentreInVehicle(in.mount);
-  auto travel = [&](double yaw) {
-    const Eigen::Vector3d chord(ds * std::cos(0.5 * yaw), ds * std::sin(0.5 * yaw), 0.0);
-    return Eigen::Vector3d(Ck.transpose() * (chord + rotationZ(yaw) * c_in - ck));
-  };
   const Eigen::Matrix3d B = rotationZ(yaw_since_kf_);
+  const Eigen::Vector3d chord(ds * std::cos(0.5 * yaw_since_kf_),
+                              ds * std::sin(0.5 * yaw_since_kf_), 0.0);
   MotionPrediction p;
   p.R = Cn.transpose() * B.transpose() * Ck;
-  p.T = travel(yaw_since_kf_);
-  // The chord turns with the yaw (d/dyaw of travel(), exact for the arc): R's yaw and T's
-  // direction are estimated together, not traded against each other.
+  p.T = Ck.transpose() * (chord + B * c_in - ck);
+  // The chord turns with the yaw (d T / d yaw, exact for the arc): R's yaw and T's direction
+  // are estimated together, not traded against each other.
   const Eigen::Vector3d d_chord(-0.5 * ds * std::sin(0.5 * yaw_since_kf_),
                                 0.5 * ds * std::cos(0.5 * yaw_since_kf_), 0.0);
   Eigen::Matrix3d z_cross = Eigen::Matrix3d::Zero();  // d Rz(yaw) / d yaw = [z]x Rz(yaw)
