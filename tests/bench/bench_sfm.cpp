@@ -25,6 +25,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <ctime>
+#include <map>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/core/eigen.hpp>
@@ -159,7 +160,9 @@ struct Row {
   double heading_err = std::nan(""), heading_err_nosfm = std::nan("");
   double sfm_heading_err = std::nan("");  // SfM alone, chained over its keyframes
   Consistency sfm_3s, fused_3s, base_3s_unused;
-  std::vector<double> sfm_z;  // |yaw error| / reported sigma, per valid SfM frame
+  std::vector<double> sfm_z;              // |yaw error| / reported sigma, per valid SfM frame
+  std::map<std::string, int> sfm_status;  // why measurable frames gave no estimate
+  std::map<int, std::pair<int, int>> sfm_by_100m;  // failed / measurable per 100 m of travel
   std::size_t sfm_valid = 0, sfm_measurable = 0, base_ok = 0, base_tried = 0;
   std::size_t gated_out = 0;
   double kept = 0.0, rejected = 0.0;
@@ -322,9 +325,11 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
             ++cnt[bin];
             flagged[bin] += m.ground ? 1 : 0;
           }
-          fmt::print("   ground at truth: bed {} ({} flagged) mean {:.3f}; left {} ({}) {:.3f}; right {} ({}) {:.3f}\n",
-                     cnt[0], flagged[0], gsum[0] / std::max(1, cnt[0]), cnt[1], flagged[1],
-                     gsum[1] / std::max(1, cnt[1]), cnt[2], flagged[2], gsum[2] / std::max(1, cnt[2]));
+          fmt::print(
+              "   ground at truth: bed {} ({} flagged) mean {:.3f}; left {} ({}) {:.3f}; right {} "
+              "({}) {:.3f}\n",
+              cnt[0], flagged[0], gsum[0] / std::max(1, cnt[0]), cnt[1], flagged[1],
+              gsum[1] / std::max(1, cnt[1]), cnt[2], flagged[2], gsum[2] / std::max(1, cnt[2]));
         }
         fmt::print("   at truth: {} of {} beyond 1 px, mean residual {:.3f} px\n", bad,
                    truth_fed->estimator().matches().size(),
@@ -353,6 +358,12 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     const double truth_kf = truthHeadingAt(r.keyframe);
     const double span = static_cast<double>(r.t_ns - r.keyframe_t_ns) * 1e-9;
     if (r.measurable) ++row.sfm_measurable;
+    if (r.measurable && !r.valid) ++row.sfm_status[std::string(r.status)];
+    if (r.measurable) {
+      auto& bin = row.sfm_by_100m[static_cast<int>(row.distance_m / 100.0)];
+      bin.first += r.valid ? 0 : 1;
+      ++bin.second;
+    }
     if (r.valid && span > 0.0) {
       ++row.sfm_valid;
       row.kept += r.kept;
@@ -608,6 +619,15 @@ int main(int argc, char** argv) {
     fmt::print("{:<14} {:>7.2f} {:>7.2f} {:>7.2f} {:>7.2f} {:>7.2f}\n", r.scenario,
                percentile(r.sfm_z, 50.0), percentile(r.sfm_z, 90.0), percentile(r.sfm_z, 95.0),
                percentile(r.sfm_z, 99.0), percentile(r.sfm_z, 100.0));
+  fmt::print("\n== SfM: measurable frames without an estimate, by status\n");
+  for (const Row& r : rows) {
+    fmt::print("{:<14}", r.scenario);
+    for (const auto& [status, n] : r.sfm_status) fmt::print(" {}: {};", status, n);
+    fmt::print("\n{:<14} failed/measurable per 100 m:", "");
+    for (const auto& [bin, n] : r.sfm_by_100m)
+      fmt::print(" {}: {}/{}", bin * 100, n.first, n.second);
+    fmt::print("\n");
+  }
   fmt::print(
       "\n== Time per frame, ms (SfM on one OpenCV thread; baseline includes its matching)\n");
   fmt::print("{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "scenario", "sfm_med", "sfm_p99",
