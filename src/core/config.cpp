@@ -274,6 +274,11 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.min_baseline_m = m.number("min_baseline_m", p.min_baseline_m, Range::closed(0.001, 100.0));
     p.keyframe_min_fraction =
         m.number("keyframe_min_fraction", p.keyframe_min_fraction, Range::closed(0.0, 1.0));
+    p.keyframe_min_matches =
+        integerIn(m, "keyframe_min_matches", p.keyframe_min_matches, 8, 100000);
+    if (p.keyframe_min_matches < p.min_matches)
+      m.fail("keyframe_min_matches", fmt::format("must be >= sfm.min_matches ({}), got {}",
+                                                 p.min_matches, p.keyframe_min_matches));
     p.keyframe_max_frames = integerIn(m, "keyframe_max_frames", p.keyframe_max_frames, 1, 600);
     p.gn_iterations = integerIn(m, "gn_iterations", p.gn_iterations, 1, 100);
     p.direction_prior_sigma_rad = m.number("direction_prior_sigma_rad", p.direction_prior_sigma_rad,

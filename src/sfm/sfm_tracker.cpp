@@ -149,8 +149,11 @@ const SfmResult& SfmTracker::process(const SfmFrame& in, const cv::Mat& image) {
       out_.valid = true;
       ++counters_.valid;
       if (first_kept_ == 0) first_kept_ = e.kept;
+      // Switched while this frame still has an estimate: the next would likely fall below
+      // min_matches, and the turn since the keyframe would be lost with it.
       switch_keyframe = frames_since_kf_ >= params_.keyframe_max_frames ||
-                        e.kept < params_.keyframe_min_fraction * first_kept_;
+                        e.kept < params_.keyframe_min_fraction * first_kept_ ||
+                        e.kept < params_.keyframe_min_matches;
     } else {
       ++counters_.failed;
       switch_keyframe = true;

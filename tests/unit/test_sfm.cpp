@@ -481,6 +481,39 @@ TEST(SfmTracker, RecoversTheVehiclesTurnAndPitch) {
   EXPECT_GT(r.direction.x(), 0.99);  // forward, in vehicle axes
 }
 
+// The keyframe is switched at a frame that still has an estimate once fewer than
+// keyframe_min_matches match: the next frame would likely have none, and the turn since the
+// keyframe would be lost with it (curve-r800's open section: half its frames at 20 Hz).
+TEST(SfmTracker, KeyframeSwitchesWhileTheFrameStillHasAnEstimate) {
+  auto run = [](int keyframe_min_matches) {
+    Config c = defaultConfig();
+    c.sfm.keyframe_min_matches = keyframe_min_matches;
+    const CameraModel& cam = c.track.model;
+    auto tracker = SfmTracker::create(c);
+    EXPECT_TRUE(tracker.has_value());
+    const cv::Mat kf_image = texture(1280, 1024, 23);
+    SfmFrame in;
+    in.mount = cam.mount;
+    in.motion_valid = true;
+    in.sigma_z = 1e-3;
+    tracker->process(in, kf_image);
+    in.frame = 1;
+    in.t_ns = 16'666'667;
+    in.s_m = 0.5;
+    return tracker->process(in, render(kf_image, cam, scene(cam.mount, 1e6),
+                                       cameraMotion(cam.mount, 0.5, 0.0, 0.0, 0.0)));
+  };
+  const SfmResult few = run(100000);
+  ASSERT_TRUE(few.valid) << few.status;
+  EXPECT_TRUE(few.keyframe_switched);
+  EXPECT_EQ(few.next_keyframe, 1);
+  const SfmResult enough = run(60);
+  ASSERT_TRUE(enough.valid) << enough.status;
+  EXPECT_GT(enough.kept, 60);
+  EXPECT_FALSE(enough.keyframe_switched);
+  EXPECT_EQ(enough.next_keyframe, 0);
+}
+
 namespace {
 
 // One keyframe pair through a fresh tracker: the vehicle ran ds along a curve and turned by
@@ -623,6 +656,8 @@ TEST(SfmConfig, BadValuesAreRejectedWithFileLineAndKey) {
             "test.yaml:11: sfm.min_baseline_m: expected a number, got 'nope'");
   EXPECT_EQ(errorOf("  ground_half_width_m: 0.1\n"),
             "test.yaml:11: sfm.ground_half_width_m: must be in [0.3, 20], got 0.1");
+  EXPECT_EQ(errorOf("  keyframe_min_matches: 20\n"),
+            "test.yaml:11: sfm.keyframe_min_matches: must be >= sfm.min_matches (30), got 20");
   EXPECT_EQ(errorOf("  gn_iterations: 3\n"), "accepted");
   // A budget smaller than the grid is refused by the module itself.
   Config c = defaultConfig();
