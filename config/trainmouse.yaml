@@ -153,7 +153,7 @@ sfm:
                            # (0.001 .. 100); below it (at rest) the direction is undefined
   keyframe_min_fraction: 0.4  # the keyframe is kept while this fraction of its features still
                            # matches (0 .. 1): longer flow lines, fewer switches (paper)
-  keyframe_min_matches: 60 # and while at least this many match (min_matches .. 100000): the
+  keyframe_min_matches: 120 # and while at least this many match (min_matches .. 100000): the
                            # switch comes while the frame still has an estimate, before the
                            # next falls below min_matches and the turn since the keyframe is lost
   keyframe_max_frames: 30  # and for at most this many frames (1 .. 600)

@@ -73,7 +73,7 @@ struct SfmParams {
   int min_matches = 30;                // fewer kept matches: no estimate
   double min_baseline_m = 0.2;         // camera travel since the keyframe before estimating
   double keyframe_min_fraction = 0.4;  // keep the keyframe while this fraction still matches
-  int keyframe_min_matches = 60;       // ... and at least this many
+  int keyframe_min_matches = 120;      // ... and at least this many
   int keyframe_max_frames = 30;        // and at most this many frames
   int gn_iterations = 8;               // Gauss-Newton iterations per pass
   double direction_prior_sigma_rad = 0.02;  // weight of the correlator's direction of motion
