@@ -96,7 +96,7 @@ Expected<FeatureExtractor> FeatureExtractor::create(const CameraModel& camera,
     e.box_offsets_[i] = {t[1] * camera.width + t[0], t[3] * camera.width + t[2]};
   }
   e.boxes_ = cv::Mat::zeros(camera.height, camera.width, CV_16UC1);
-  e.column_sums_.assign(static_cast<std::size_t>(camera.width) + 16, 0);
+  e.column_sums_.assign(static_cast<std::size_t>(camera.width), 0);
   e.score_ = cv::Mat::zeros(camera.height, camera.width, CV_32S);
   const std::size_t lattice = static_cast<std::size_t>(camera.width / kStride + 1) *
                               static_cast<std::size_t>(camera.height / kStride + 1);
@@ -162,95 +162,14 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   const int lattice_end = (x_end - kBorder + 1) / 2;  // lattice columns: kBorder + 2 k < x_end
   for (int y = kBorder; y < h - kBorder; y += kStride) {
     const std::uint8_t* row = gray.ptr<std::uint8_t>(y);
-    // A run of 9 on the circle holds one of pixels 0, 8 and one of 4, 12, all brighter or all
-    // darker than the centre: tested for 16 lattice points at once, the rest only where that
-    // holds. (Integer compares: the same result with or without the vector unit.)
+    // 16 lattice points at a time by the vector unit, the row's tail by the scalar test below
+    // (integer compares: the same result either way).
     for (int k0 = 0; k0 < lattice_end; k0 += 16) {
       const int x0 = kBorder + 2 * k0;
       std::uint32_t lanes = 0xFFFFu;
 #if CV_SIMD128
       if (k0 + 16 <= lattice_end) {
-        const int i0 = x0 / 2;
-        const std::uint8_t* planes[2] = {even_cols_.ptr<std::uint8_t>(y) + i0,
-                                         odd_cols_.ptr<std::uint8_t>(y) + i0};
-        auto ring = [&](int r) {
-          const auto k = static_cast<std::size_t>(r);
-          return cv::v_load(planes[ring_plane_[k]] + ring_half_[k]);
-        };
-        const cv::v_uint8x16 c = cv::v_load(planes[0]);
-        const cv::v_uint8x16 tv = cv::v_setall_u8(static_cast<std::uint8_t>(t));
-        const cv::v_uint8x16 hi = c + tv, lo = c - tv;  // saturating
-        const cv::v_uint8x16 a0 = ring(0), a8 = ring(8), a4 = ring(4), a12 = ring(12);
-        // Saturation makes "> 255" and "< 0" impossible, as in the scalar test.
-        const cv::v_uint8x16 bright = ((a0 > hi) | (a8 > hi)) & ((a4 > hi) | (a12 > hi));
-        const cv::v_uint8x16 dark = ((a0 < lo) | (a8 < lo)) & ((a4 < lo) | (a12 < lo));
-        lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark));
-        if (lanes != 0) {
-          // The ring's comparisons once, for both tests below.
-          cv::v_uint8x16 rb[16], rd[16];
-          for (int i = 0; i < 16; ++i) {
-            const cv::v_uint8x16 v = ring(i);
-            rb[i] = v > hi;
-            rd[i] = v < lo;
-          }
-          // A run of 9 holds 4 cyclically consecutive of the 8 even ring pixels.
-          cv::v_uint8x16 pb[8], pd[8];
-          for (std::size_t i = 0; i < 8; ++i) {
-            pb[i] = rb[2 * i] & rb[(2 * i + 2) & 15];
-            pd[i] = rd[2 * i] & rd[(2 * i + 2) & 15];
-          }
-          cv::v_uint8x16 any = cv::v_setzero_u8();
-          for (std::size_t i = 0; i < 8; ++i)
-            any = any | (pb[i] & pb[(i + 2) & 7]) | (pd[i] & pd[(i + 2) & 7]);
-          lanes &= static_cast<std::uint32_t>(cv::v_signmask(any));
-          if (lanes != 0) {
-            // The full segment test for the 16 at once: the longest run of brighter (darker)
-            // pixels around the circle, counted over 24 steps (every run of 9 starts in the
-            // first 16). Exactly the scalar test below, which then only sees corners.
-            const cv::v_uint8x16 one = cv::v_setall_u8(1);
-            cv::v_uint8x16 run_b = cv::v_setzero_u8(), run_d = cv::v_setzero_u8();
-            cv::v_uint8x16 max_b = run_b, max_d = run_d;
-            for (int i = 0; i < 24; ++i) {
-              run_b = (run_b + one) & rb[i & 15];
-              run_d = (run_d + one) & rd[i & 15];
-              max_b = cv::v_max(max_b, run_b);
-              max_d = cv::v_max(max_d, run_d);
-            }
-            const cv::v_uint8x16 nine = cv::v_setall_u8(9);
-            const cv::v_uint8x16 is_bright = max_b >= nine;
-            lanes &= static_cast<std::uint32_t>(cv::v_signmask(is_bright | (max_d >= nine)));
-            if (lanes != 0) {
-              // The scores for the 16 at once: the contrast beyond the threshold summed over
-              // the ring (saturating differences are the scalar max(0, .); no corner of a kind
-              // exists where its bound saturated, so its sums are exact).
-              cv::v_uint16x8 sb0 = cv::v_setzero_u16(), sb1 = sb0, sd0 = sb0, sd1 = sb0;
-              for (int i = 0; i < 16; ++i) {
-                const cv::v_uint8x16 v = ring(i);
-                cv::v_uint16x8 a, b;
-                cv::v_expand(v - hi, a, b);
-                sb0 = sb0 + a;
-                sb1 = sb1 + b;
-                cv::v_expand(lo - v, a, b);
-                sd0 = sd0 + a;
-                sd1 = sd1 + b;
-              }
-              std::array<std::uint16_t, 16> sb{}, sd{};
-              cv::v_store(sb.data(), sb0);
-              cv::v_store(sb.data() + 8, sb1);
-              cv::v_store(sd.data(), sd0);
-              cv::v_store(sd.data() + 8, sd1);
-              const auto bright_lanes = static_cast<std::uint32_t>(cv::v_signmask(is_bright));
-              for (; lanes != 0; lanes &= lanes - 1) {
-                const int lane = __builtin_ctz(lanes);
-                const int x = x0 + 2 * lane;
-                const auto l = static_cast<std::size_t>(lane);
-                const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[l] : sd[l], 1);
-                corners_.push_back({x, y, score});
-                score_.at<int>(y, x) = score;
-              }
-            }
-          }
-        }
+        latticeBlock(y, x0);
         continue;
       }
 #endif
@@ -336,6 +255,90 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
   }
   std::sort(kept_.begin(), kept_.end(), strongerThan);
 }
+
+#if CV_SIMD128
+void FeatureExtractor::latticeBlock(int y, int x0) {
+  const int i0 = x0 / 2;
+  const std::uint8_t* planes[2] = {even_cols_.ptr<std::uint8_t>(y) + i0,
+                                   odd_cols_.ptr<std::uint8_t>(y) + i0};
+  auto ring = [&](int r) {
+    const auto k = static_cast<std::size_t>(r);
+    return cv::v_load(planes[ring_plane_[k]] + ring_half_[k]);
+  };
+  const cv::v_uint8x16 c = cv::v_load(planes[0]);
+  const cv::v_uint8x16 tv = cv::v_setall_u8(static_cast<std::uint8_t>(params_.fast_threshold));
+  const cv::v_uint8x16 hi = c + tv, lo = c - tv;  // saturating
+  // A run of 9 on the circle holds one of pixels 0, 8 and one of 4, 12, all brighter or all
+  // darker than the centre. Saturation makes "> 255" and "< 0" impossible, as in the scalar
+  // test.
+  const cv::v_uint8x16 a0 = ring(0), a8 = ring(8), a4 = ring(4), a12 = ring(12);
+  const cv::v_uint8x16 bright = ((a0 > hi) | (a8 > hi)) & ((a4 > hi) | (a12 > hi));
+  const cv::v_uint8x16 dark = ((a0 < lo) | (a8 < lo)) & ((a4 < lo) | (a12 < lo));
+  auto lanes = static_cast<std::uint32_t>(cv::v_signmask(bright | dark));
+  if (lanes == 0) return;
+  // The ring's comparisons once, for both tests below.
+  cv::v_uint8x16 rb[16], rd[16];
+  for (int i = 0; i < 16; ++i) {
+    const cv::v_uint8x16 v = ring(i);
+    rb[i] = v > hi;
+    rd[i] = v < lo;
+  }
+  // A run of 9 holds 4 cyclically consecutive of the 8 even ring pixels.
+  cv::v_uint8x16 pb[8], pd[8];
+  for (std::size_t i = 0; i < 8; ++i) {
+    pb[i] = rb[2 * i] & rb[(2 * i + 2) & 15];
+    pd[i] = rd[2 * i] & rd[(2 * i + 2) & 15];
+  }
+  cv::v_uint8x16 any = cv::v_setzero_u8();
+  for (std::size_t i = 0; i < 8; ++i)
+    any = any | (pb[i] & pb[(i + 2) & 7]) | (pd[i] & pd[(i + 2) & 7]);
+  lanes &= static_cast<std::uint32_t>(cv::v_signmask(any));
+  if (lanes == 0) return;
+  // The full segment test: the longest run of brighter (darker) pixels around the circle,
+  // counted over 24 steps (every run of 9 starts in the first 16); the same as the scalar test.
+  const cv::v_uint8x16 one = cv::v_setall_u8(1);
+  cv::v_uint8x16 run_b = cv::v_setzero_u8(), run_d = cv::v_setzero_u8();
+  cv::v_uint8x16 max_b = run_b, max_d = run_d;
+  for (int i = 0; i < 24; ++i) {
+    run_b = (run_b + one) & rb[i & 15];
+    run_d = (run_d + one) & rd[i & 15];
+    max_b = cv::v_max(max_b, run_b);
+    max_d = cv::v_max(max_d, run_d);
+  }
+  const cv::v_uint8x16 nine = cv::v_setall_u8(9);
+  const cv::v_uint8x16 is_bright = max_b >= nine;
+  lanes &= static_cast<std::uint32_t>(cv::v_signmask(is_bright | (max_d >= nine)));
+  if (lanes == 0) return;
+  // The scores: the contrast beyond the threshold summed over the ring (saturating differences
+  // are the scalar max(0, .); no corner of a kind exists where its bound saturated, so its sums
+  // are exact).
+  cv::v_uint16x8 sb0 = cv::v_setzero_u16(), sb1 = sb0, sd0 = sb0, sd1 = sb0;
+  for (int i = 0; i < 16; ++i) {
+    const cv::v_uint8x16 v = ring(i);
+    cv::v_uint16x8 a, b;
+    cv::v_expand(v - hi, a, b);
+    sb0 = sb0 + a;
+    sb1 = sb1 + b;
+    cv::v_expand(lo - v, a, b);
+    sd0 = sd0 + a;
+    sd1 = sd1 + b;
+  }
+  std::array<std::uint16_t, 16> sb{}, sd{};
+  cv::v_store(sb.data(), sb0);
+  cv::v_store(sb.data() + 8, sb1);
+  cv::v_store(sd.data(), sd0);
+  cv::v_store(sd.data() + 8, sd1);
+  const auto bright_lanes = static_cast<std::uint32_t>(cv::v_signmask(is_bright));
+  for (; lanes != 0; lanes &= lanes - 1) {
+    const int lane = __builtin_ctz(lanes);
+    const int x = x0 + 2 * lane;
+    const auto l = static_cast<std::size_t>(lane);
+    const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[l] : sd[l], 1);
+    corners_.push_back({x, y, score});
+    score_.at<int>(y, x) = score;
+  }
+}
+#endif
 
 void FeatureExtractor::boxSums(const cv::Mat& gray) {
   // The 5x5 sums around every pixel the descriptors reach (2 .. size - 3), exact in 16 bits

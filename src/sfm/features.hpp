@@ -89,6 +89,9 @@ class FeatureExtractor {
   cv::Mat even_cols_, odd_cols_;
   std::array<std::array<std::int8_t, 4>, 256> pattern_{};  // x1 y1 x2 y2 of each bit
   void boxSums(const cv::Mat& gray);
+  // The vector tests on the 16 lattice points from column x0 of row y: their corners into
+  // corners_ and score_.
+  void latticeBlock(int y, int x0);
   // Per bit, the offsets of its two boxes in the box image.
   std::array<std::array<int, 2>, 256> box_offsets_{};
   cv::Mat boxes_;  // CV_16U, the 5x5 sum around each pixel

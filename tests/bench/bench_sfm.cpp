@@ -304,33 +304,6 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
             "{:.6f}\n",
             c_t, ep_t, c_e, ep_e, le.ground, le.scale_m, pr.T.norm(), dir_v.y(), dir_t.y(),
             dir_v.z(), dir_t.z(), std::sqrt(tr.var_yaw));
-        {
-          // Ground transfer residual at the truth of every kept match whose start ray meets the
-          // ground, by where it meets it: track bed, left of it, right of it.
-          double gsum[3] = {0, 0, 0};
-          int cnt[3] = {0, 0, 0}, flagged[3] = {0, 0, 0};
-          for (const sfm::Match& m : truth_fed->estimator().matches()) {
-            const Eigen::Vector3d xs(m.start.x(), m.start.y(), 1.0);
-            const double g = pr.ground_up.dot(xs);
-            if (g >= -1e-6) continue;
-            const Eigen::Vector3d X = (pr.height_m / -g) * xs;
-            const Eigen::Vector3d v = pr.kf_to_vehicle * X + pr.kf_centre;
-            const double lat = v.y() - 0.5 * pr.curvature * v.x() * v.x();
-            const int bin = std::abs(lat) <= 1.7 ? 0 : (lat > 0 ? 1 : 2);
-            const Eigen::Vector3d Y = X - pr.T;
-            const Eigen::Vector3d q3 = Rt * Eigen::Vector3d(m.end.x(), m.end.y(), 1.0);
-            const Eigen::Vector2d q = q3.head<2>() / q3.z(), qp = Y.head<2>() / Y.z();
-            const Eigen::Vector2d u = (qp - m.start).normalized();
-            gsum[bin] += cam.fx() * u.dot(q - qp);
-            ++cnt[bin];
-            flagged[bin] += m.ground ? 1 : 0;
-          }
-          fmt::print(
-              "   ground at truth: bed {} ({} flagged) mean {:.3f}; left {} ({}) {:.3f}; right {} "
-              "({}) {:.3f}\n",
-              cnt[0], flagged[0], gsum[0] / std::max(1, cnt[0]), cnt[1], flagged[1],
-              gsum[1] / std::max(1, cnt[1]), cnt[2], flagged[2], gsum[2] / std::max(1, cnt[2]));
-        }
         fmt::print("   at truth: {} of {} beyond 1 px, mean residual {:.3f} px\n", bad,
                    truth_fed->estimator().matches().size(),
                    sum / static_cast<double>(
