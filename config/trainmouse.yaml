@@ -130,6 +130,11 @@ mouse:
 # motion from features whose flow lines pass the epipole predicted by the correlator.
 sfm:
   enabled: true            # false: correlator and tags only (less heading information)
+  binning: 2               # the SfM works on the frame binned by this per axis (1, 2 or 4;
+                           # must divide the track camera's size): 2 x 2 pixels averaged into one,
+                           # so 1280x1024 frames are seen at 640x512. Its pixel parameters below
+                           # are in the binned image's pixels; bench_sfm measures its accuracy
+                           # at 640x512 (binning 1 there) and its time at 1280x1024 (binning 2)
   max_features: 1000       # features per frame (10 .. 100000); more costs time
   grid_cols: 8             # features are spread over a grid of cells, columns (1 .. 64)
   grid_rows: 8             # rows (1 .. 64)

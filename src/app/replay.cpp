@@ -745,16 +745,20 @@ int runReplay(const Config& config, const ReplayOptions& o) {
       const SfmDebug* sfm_shown = nullptr;
       if (const sfm::SfmTracker* tracker = step->sfm(); tracker && out.sfm.valid) {
         const auto& kf = tracker->matchedKeyframeFeatures().points;
+        // The SfM works on the binned image: its pixels back to the frame's.
+        const double b = config.sfm.binning;
+        auto framePx = [b](double x, double y) {
+          return cv::Point2f(static_cast<float>((x + 0.5) * b - 0.5),
+                             static_cast<float>((y + 0.5) * b - 0.5));
+        };
         for (const auto& m : tracker->estimator().matches()) {
           if (m.kf < 0 || static_cast<std::size_t>(m.kf) >= kf.size()) continue;
           const auto& a = kf[static_cast<std::size_t>(m.kf)];
-          sfm_view.flow.emplace_back(
-              cv::Point2f(static_cast<float>(a.x), static_cast<float>(a.y)),
-              cv::Point2f(static_cast<float>(m.end_px.x()), static_cast<float>(m.end_px.y())));
+          sfm_view.flow.emplace_back(framePx(a.x, a.y), framePx(m.end_px.x(), m.end_px.y()));
         }
         const auto& K = config.track.model.K;  // the epipole is given from the principal point
-        sfm_view.epipole = cv::Point2f(static_cast<float>(out.sfm.epipole_px.x() + K[2]),
-                                       static_cast<float>(out.sfm.epipole_px.y() + K[5]));
+        sfm_view.epipole = cv::Point2f(static_cast<float>(b * out.sfm.epipole_px.x() + K[2]),
+                                       static_cast<float>(b * out.sfm.epipole_px.y() + K[5]));
         sfm_shown = &sfm_view;
       }
       // The last tag frame with detections captured up to this track frame.

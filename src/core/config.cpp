@@ -244,6 +244,18 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     YamlMap m = root.section("sfm");
     auto& p = cfg.sfm;
     p.enabled = m.boolean("enabled", p.enabled);
+    p.binning = integerIn(m, "binning", p.binning, 1, 4);
+    if (p.binning == 3)
+      m.fail("binning", "must be 1, 2 or 4, got 3");
+    else if (cfg.track.model.width % p.binning != 0 || cfg.track.model.height % p.binning != 0)
+      m.fail("binning", fmt::format("must divide the track camera's size ({}x{}), got {}",
+                                    cfg.track.model.width, cfg.track.model.height, p.binning));
+    else if (cfg.track.model.width / p.binning < kMinSfmImagePx ||
+             cfg.track.model.height / p.binning < kMinSfmImagePx)
+      m.fail("binning",
+             fmt::format("leaves a {}x{} image, smaller than the {} px the features need",
+                         cfg.track.model.width / p.binning, cfg.track.model.height / p.binning,
+                         kMinSfmImagePx));
     p.max_features = integerIn(m, "max_features", p.max_features, 10, 100000);
     p.grid_cols = integerIn(m, "grid_cols", p.grid_cols, 1, 64);
     p.grid_rows = integerIn(m, "grid_rows", p.grid_rows, 1, 64);

@@ -57,8 +57,13 @@ struct MouseParams {
   double max_speed_mps = 44.5;  // 160 km/h
 };
 
+// The smallest image (width and height, pixels) the SfM's features work on: four times their
+// border (sfm::FeatureExtractor::kBorder).
+inline constexpr int kMinSfmImagePx = 72;
+
 struct SfmParams {
   bool enabled = true;
+  int binning = 2;  // the SfM works on the image binned by this per axis (1, 2, 4)
   int max_features = 1000;
   int grid_cols = 8;
   int grid_rows = 8;

@@ -108,6 +108,122 @@ Expected<FeatureExtractor> FeatureExtractor::create(const CameraModel& camera,
   return e;
 }
 
+CameraModel binnedCamera(const CameraModel& camera, int factor) {
+  CameraModel b = camera;
+  if (factor <= 1) return b;
+  const double f = factor;
+  b.width = camera.width / factor;
+  b.height = camera.height / factor;
+  b.K[0] = camera.K[0] / f;
+  b.K[1] = camera.K[1] / f;
+  b.K[2] = (camera.K[2] + 0.5) / f - 0.5;
+  b.K[4] = camera.K[4] / f;
+  b.K[5] = (camera.K[5] + 0.5) / f - 0.5;
+  b.bit_depth = 8;  // binToGray's output
+  return b;
+}
+
+void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
+  const int w = gray.cols, h = gray.rows;
+  const int full = image.depth() == CV_16U ? (1 << bit_depth) - 1 : 255;
+  // In float, one rounding (to nearest even, as cvRound): the vector and scalar paths agree.
+  const float scale = 255.0f / (static_cast<float>(factor * factor) * static_cast<float>(full));
+  // A value above the bit depth (a broken frame) counts as full scale, on every path alike.
+  auto clip = [full](std::uint32_t v) {
+    return std::min<std::uint32_t>(v, static_cast<std::uint32_t>(full));
+  };
+  auto toByte = [scale](std::uint32_t sum) {
+    return static_cast<std::uint8_t>(std::clamp(cvRound(static_cast<float>(sum) * scale), 0, 255));
+  };
+  for (int y = 0; y < h; ++y) {
+    std::uint8_t* out = gray.ptr<std::uint8_t>(y);
+    int x = 0;
+    if (image.depth() == CV_16U && factor == 2) {
+      const std::uint16_t* r0 = image.ptr<std::uint16_t>(2 * y);
+      const std::uint16_t* r1 = image.ptr<std::uint16_t>(2 * y + 1);
+#if CV_SIMD128
+      const cv::v_float32x4 vs = cv::v_setall_f32(scale);
+      if (bit_depth <= 14) {
+        // Two rows' sum still fits a signed 16-bit lane, and the multiply-add of neighbouring
+        // lanes by one gives the 2 x 2 sums in 32 bits: the same sums as below, fewer steps.
+        const cv::v_int16x8 ones = cv::v_setall_s16(1);
+        const cv::v_uint16x8 top = cv::v_setall_u16(static_cast<std::uint16_t>(full));
+        auto sums = [&](int x0) {  // outputs x0 .. x0 + 3
+          const cv::v_int16x8 rows = cv::v_reinterpret_as_s16(
+              cv::v_min(cv::v_load(r0 + 2 * x0), top) + cv::v_min(cv::v_load(r1 + 2 * x0), top));
+          return cv::v_round(cv::v_cvt_f32(cv::v_dotprod(rows, ones)) * vs);
+        };
+        for (; x + 16 <= w; x += 16) {
+          const cv::v_int16x8 lo = cv::v_pack(sums(x), sums(x + 4));
+          const cv::v_int16x8 hi = cv::v_pack(sums(x + 8), sums(x + 12));
+          cv::v_store(out + x, cv::v_pack_u(lo, hi));
+        }
+      }
+      auto pairSums = [&](int x0) {  // the 8 sums of outputs x0 .. x0 + 7, as 2 x 4 floats
+        cv::v_uint16x8 e0, o0, e1, o1;
+        cv::v_load_deinterleave(r0 + 2 * x0, e0, o0);
+        cv::v_load_deinterleave(r1 + 2 * x0, e1, o1);
+        const cv::v_uint16x8 top = cv::v_setall_u16(static_cast<std::uint16_t>(full));
+        e0 = cv::v_min(e0, top);
+        o0 = cv::v_min(o0, top);
+        e1 = cv::v_min(e1, top);
+        o1 = cv::v_min(o1, top);
+        cv::v_uint32x4 a0, a1, b0, b1, c0, c1, d0, d1;
+        cv::v_expand(e0, a0, a1);
+        cv::v_expand(o0, b0, b1);
+        cv::v_expand(e1, c0, c1);
+        cv::v_expand(o1, d0, d1);
+        const cv::v_int32x4 lo =
+            cv::v_round(cv::v_cvt_f32(cv::v_reinterpret_as_s32(a0 + b0 + c0 + d0)) * vs);
+        const cv::v_int32x4 hi =
+            cv::v_round(cv::v_cvt_f32(cv::v_reinterpret_as_s32(a1 + b1 + c1 + d1)) * vs);
+        return cv::v_pack_u(lo, hi);  // saturated to 0 .. 65535
+      };
+      for (; x + 16 <= w; x += 16) cv::v_store(out + x, cv::v_pack(pairSums(x), pairSums(x + 8)));
+#endif
+      for (; x < w; ++x)
+        out[x] =
+            toByte(clip(r0[2 * x]) + clip(r0[2 * x + 1]) + clip(r1[2 * x]) + clip(r1[2 * x + 1]));
+      continue;
+    }
+    if (image.depth() == CV_8U && factor == 2) {
+      const std::uint8_t* r0 = image.ptr<std::uint8_t>(2 * y);
+      const std::uint8_t* r1 = image.ptr<std::uint8_t>(2 * y + 1);
+#if CV_SIMD128
+      const cv::v_float32x4 vs = cv::v_setall_f32(scale);
+      const cv::v_int16x8 ones = cv::v_setall_s16(1);
+      auto sums = [&](const cv::v_uint16x8& a, const cv::v_uint16x8& b) {  // 4 outputs
+        return cv::v_round(cv::v_cvt_f32(cv::v_dotprod(cv::v_reinterpret_as_s16(a + b), ones)) *
+                           vs);
+      };
+      for (; x + 16 <= w; x += 16) {
+        cv::v_uint16x8 a0, a1, a2, a3, b0, b1, b2, b3;
+        cv::v_expand(cv::v_load(r0 + 2 * x), a0, a1);
+        cv::v_expand(cv::v_load(r0 + 2 * x + 16), a2, a3);
+        cv::v_expand(cv::v_load(r1 + 2 * x), b0, b1);
+        cv::v_expand(cv::v_load(r1 + 2 * x + 16), b2, b3);
+        const cv::v_int16x8 lo = cv::v_pack(sums(a0, b0), sums(a1, b1));
+        const cv::v_int16x8 hi = cv::v_pack(sums(a2, b2), sums(a3, b3));
+        cv::v_store(out + x, cv::v_pack_u(lo, hi));
+      }
+#endif
+      for (; x < w; ++x)
+        out[x] = toByte(std::uint32_t{r0[2 * x]} + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
+      continue;
+    }
+    for (; x < w; ++x) {
+      std::uint32_t sum = 0;
+      for (int dy = 0; dy < factor; ++dy) {
+        const int row = factor * y + dy;
+        for (int dx = 0; dx < factor; ++dx)
+          sum += clip(image.depth() == CV_16U ? image.at<std::uint16_t>(row, factor * x + dx)
+                                              : image.at<std::uint8_t>(row, factor * x + dx));
+      }
+      out[x] = toByte(sum);
+    }
+  }
+}
+
 Eigen::Vector2d FeatureExtractor::normalise(double x, double y) const {
   return pixelToNormalised(camera_, Eigen::Vector2d(x, y));
 }
@@ -116,7 +232,7 @@ void FeatureExtractor::extract(const cv::Mat& image, cv::Mat& gray, FeatureSet& 
   if (image.depth() == CV_16U) {
     const double full = std::ldexp(1.0, camera_.bit_depth) - 1.0;
     image.convertTo(gray, CV_8U, 255.0 / full);
-  } else {
+  } else if (image.data != gray.data) {
     image.copyTo(gray);
   }
   boxSums(gray);
@@ -381,13 +497,16 @@ void FeatureExtractor::boxSums(const cv::Mat& gray) {
 }
 
 void FeatureExtractor::describe(const Feature& f, Descriptor& d) const {
-  // Box sums by the precomputed offsets of each test point in the box image.
+  // Box sums by the precomputed offsets of each test point in the box image; each 64-bit word
+  // in a local, so that the compiler keeps it in a register.
   const std::uint16_t* base = boxes_.ptr<std::uint16_t>(f.y) + f.x;
-  d = {};
-  for (std::size_t i = 0; i < box_offsets_.size(); ++i) {
-    const auto& t = box_offsets_[i];
-    const bool bit = base[t[0]] < base[t[1]];
-    d[i >> 6] |= static_cast<std::uint64_t>(bit) << (i & 63);
+  for (std::size_t w = 0; w < d.size(); ++w) {
+    const std::array<int, 2>* t = box_offsets_.data() + 64 * w;
+    std::uint64_t word = 0;
+#pragma GCC unroll 64
+    for (unsigned j = 0; j < 64; ++j)
+      word |= static_cast<std::uint64_t>(base[t[j][0]] < base[t[j][1]]) << j;
+    d[w] = word;
   }
 }
 

@@ -59,6 +59,17 @@ struct FeatureSet {
   void clear();
 };
 
+// The camera model of the image binned by `factor` per axis: the same rays, K in binned pixels
+// (pixel centres: x' = (x + 0.5) / factor - 0.5); the distortion is in normalised coordinates
+// and stays.
+CameraModel binnedCamera(const CameraModel& camera, int factor);
+
+// The 8-bit image of the mean over factor x factor pixels of `image` (CV_8UC1 or CV_16UC1 of
+// bit_depth bits; a value above that counts as full scale), rounded to nearest; gray must be
+// CV_8UC1 of the binned size. One pass over the frame, and no allocation: the loop calls it on
+// every frame.
+void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray);
+
 class FeatureExtractor {
  public:
   // camera: the track camera (size, bit depth, K, distortion); params: the sfm section.
@@ -73,6 +84,7 @@ class FeatureExtractor {
   Eigen::Vector2d normalise(double x, double y) const;
 
   static constexpr int kBorder = 18;  // descriptor patch (15) + box (2) + 1
+  static_assert(4 * kBorder == kMinSfmImagePx);
 
  private:
   FeatureExtractor() = default;

@@ -1,5 +1,7 @@
 #include "sfm/sfm_tracker.hpp"
 
+#include <fmt/format.h>
+
 #include <chrono>
 #include <cmath>
 
@@ -16,9 +18,14 @@ std::int64_t nowNs() {
 }  // namespace
 
 Expected<SfmTracker> SfmTracker::create(const Config& config) {
-  auto extractor = FeatureExtractor::create(config.track.model, config.sfm);
+  const int b = config.sfm.binning;
+  if (b < 1 || config.track.model.width % b != 0 || config.track.model.height % b != 0)
+    return fail(fmt::format("sfm.binning: must divide the track camera's size ({}x{}), got {}",
+                            config.track.model.width, config.track.model.height, b));
+  const CameraModel image_model = binnedCamera(config.track.model, b);
+  auto extractor = FeatureExtractor::create(image_model, config.sfm);
   if (!extractor) return std::unexpected(extractor.error());
-  auto estimator = MotionEstimator::create(config.track.model, config.sfm);
+  auto estimator = MotionEstimator::create(image_model, config.sfm);
   if (!estimator) return std::unexpected(estimator.error());
   return SfmTracker(std::move(*extractor), std::move(*estimator), config);
 }
@@ -28,11 +35,12 @@ SfmTracker::SfmTracker(FeatureExtractor extractor, MotionEstimator estimator, co
       estimator_(std::move(estimator)),
       params_(config.sfm),
       nominal_(config.track.model.mount),
-      body_c_(cameraToVehicle(config.track.model.mount)) {
+      body_c_(cameraToVehicle(config.track.model.mount)),
+      camera_bit_depth_(config.track.model.bit_depth) {
   const auto n = static_cast<std::size_t>(params_.max_features);
   kf_set_.reserve(n);
   cur_set_.reserve(n);
-  const CameraModel& cam = config.track.model;
+  const CameraModel& cam = extractor_.camera();
   kf_gray_.create(cam.height, cam.width, CV_8UC1);
   cur_gray_.create(cam.height, cam.width, CV_8UC1);
 }
@@ -88,7 +96,12 @@ const SfmResult& SfmTracker::process(const SfmFrame& in, const cv::Mat& image) {
   out_.frame = in.frame;
   out_.t_ns = in.t_ns;
   ++counters_.frames;
-  extractor_.extract(image, cur_gray_, cur_set_);
+  if (params_.binning > 1) {
+    binToGray(image, params_.binning, camera_bit_depth_, cur_gray_);
+    extractor_.extract(cur_gray_, cur_gray_, cur_set_);
+  } else {
+    extractor_.extract(image, cur_gray_, cur_set_);
+  }
   const std::int64_t t1 = nowNs();
   out_.time_features_ns = t1 - t0;
   out_.features = static_cast<int>(cur_set_.size());

@@ -57,7 +57,7 @@ struct SfmResult {
   double var_yaw = 0.0;                                     // rad^2
   Eigen::Vector3d direction = Eigen::Vector3d::Zero();      // of travel, vehicle axes, unit
   Eigen::Matrix3d motion_cov_m2 = Eigen::Matrix3d::Zero();  // paper's P and sigma_z^2
-  Eigen::Vector2d epipole_px = Eigen::Vector2d::Zero();
+  Eigen::Vector2d epipole_px = Eigen::Vector2d::Zero();  // from the principal point, imageModel()
   int features = 0, candidates = 0, kept = 0, rejected = 0;
   double rms_px = 0.0, mean_flow_px = 0.0;
   // Stage times, ns (vary from run to run: never part of an output file).
@@ -75,6 +75,10 @@ class SfmTracker {
 
   // image: CV_8UC1 or CV_16UC1 of the track camera's size.
   const SfmResult& process(const SfmFrame& in, const cv::Mat& image);
+
+  // The camera of the image the module works on: the track camera binned by sfm.binning. Feature
+  // and match pixels, and the epipole, are in its pixels.
+  const CameraModel& imageModel() const { return extractor_.camera(); }
 
   const SfmCounters& counters() const { return counters_; }
   bool fusesHeading() const { return params_.fuse_heading; }
@@ -100,6 +104,7 @@ class SfmTracker {
   SfmParams params_;
   Mount nominal_;
   Eigen::Matrix3d body_c_ = Eigen::Matrix3d::Identity();  // camera -> vehicle, configured mount
+  int camera_bit_depth_ = 10;                             // of the frames given to process()
   FeatureSet kf_set_, cur_set_;
   cv::Mat kf_gray_, cur_gray_;
   MotionPrediction prediction_;

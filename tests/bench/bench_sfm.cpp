@@ -140,6 +140,17 @@ BaselineResult baseline(const sfm::FeatureSet& kf, const sfm::FeatureSet& cur,
   return r;
 }
 
+// The 8-bit image the module works on (binned by sfm.binning).
+cv::Mat moduleGray(const cv::Mat& image, const Config& config) {
+  const int b = config.sfm.binning;
+  cv::Mat g(image.rows / b, image.cols / b, CV_8UC1);
+  if (b > 1)
+    sfm::binToGray(image, b, config.track.model.bit_depth, g);
+  else
+    image.convertTo(g, CV_8U, 255.0 / (std::ldexp(1.0, config.track.model.bit_depth) - 1.0));
+  return g;
+}
+
 double yawOf(const Eigen::Matrix3d& R_cam, const Eigen::Matrix3d& C) {
   const Eigen::Matrix3d B = C * R_cam.transpose() * C.transpose();
   return std::atan2(B(1, 0), B(0, 0));
@@ -274,6 +285,7 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       if (std::getenv("BENCH_SFM_TRACE") != nullptr && tr.valid) {
         // The kept matches' epipolar residuals at the true motion (the prediction here).
         const sfm::MotionPrediction& pr = truth_fed->prediction();
+        const CameraModel& im = truth_fed->imageModel();
         const Eigen::Matrix3d Rt = pr.R.transpose();
         const Eigen::Vector3d T = pr.T.normalized();
         int bad = 0;
@@ -282,15 +294,15 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
           const Eigen::Vector3d q0 = Rt * Eigen::Vector3d(m.end.x(), m.end.y(), 1.0);
           const Eigen::Vector3d q = q0 / q0.z();
           const Eigen::Vector3d l = Eigen::Vector3d(m.start.x(), m.start.y(), 1.0).cross(T);
-          const double r = cam.fx() * l.dot(q) / std::hypot(l.x(), l.y());
+          const double r = im.fx() * l.dot(q) / std::hypot(l.x(), l.y());
           sum += r;
           if (std::abs(r) > 1.0) {
             ++bad;
             if (bad <= 6)
               fmt::print(
                   "   bad start ({:.0f},{:.0f}) end ({:.1f},{:.1f}) r_truth {:.2f} r_est {:.2f}\n",
-                  cam.fx() * m.start.x() + cam.cx(), cam.fy() * m.start.y() + cam.cy(),
-                  m.end_px.x(), m.end_px.y(), r, m.residual_px);
+                  im.fx() * m.start.x() + im.cx(), im.fy() * m.start.y() + im.cy(), m.end_px.x(),
+                  m.end_px.y(), r, m.residual_px);
           }
         }
         const sfm::MotionEstimate& le = truth_fed->estimator().last();
@@ -324,6 +336,11 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       row.fused_3s.add(o.fused.yaw_rate_rps - gt.yaw_rate_rps, std::sqrt(o.fused.var_yaw_rate));
     }
     if (n.fused.valid) row.fused_rate_nosfm.add(n.fused.yaw_rate_rps - gt.yaw_rate_rps);
+    if (std::getenv("BENCH_SFM_ROWS") != nullptr)
+      fmt::print("fus {} s {:.2f} truth {:.6f} with {:.6f} sd {:.6f} without {:.6f} sd {:.6f}\n", k,
+                 gt.s_m, gt.yaw_rate_rps, o.fused.yaw_rate_rps - gt.yaw_rate_rps,
+                 std::sqrt(o.fused.var_yaw_rate), n.fused.yaw_rate_rps - gt.yaw_rate_rps,
+                 std::sqrt(n.fused.var_yaw_rate));
     row.heading_err = o.fused.heading_rad - truth_heading;
     row.heading_err_nosfm = n.fused.heading_rad - truth_heading;
     last_truth_heading = truth_heading;
@@ -343,6 +360,9 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       row.rejected += r.rejected;
       const double err = r.yaw_rad - (truth_heading - truth_kf);
       row.sfm_rate.add(err / span);
+      if (std::getenv("BENCH_SFM_ROWS") != nullptr)
+        fmt::print("row {} kf {} span {:.3f} yaw {:.6f} err {:.6f} sd {:.6f} kept {}\n", k,
+                   r.keyframe, span, r.yaw_rad, err, std::sqrt(r.var_yaw), r.kept);
       row.sfm_3s.add(err, std::sqrt(r.var_yaw));
       if (r.var_yaw > 0.0) row.sfm_z.push_back(std::abs(err) / std::sqrt(r.var_yaw));
       sfm_chain = sfm_chain_at_kf + r.yaw_rad;
@@ -358,7 +378,7 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     if (have_kf && r.measurable && span > 0.0) {
       ++row.base_tried;
       tick = Clock::now();
-      const BaselineResult b = baseline(kf_copy, cur, cam, config.sfm.max_flow_px);
+      const BaselineResult b = baseline(kf_copy, cur, tr->imageModel(), config.sfm.max_flow_px);
       row.base_time_ms.push_back(seconds(tick) * 1e3);
       if (b.ok) {
         ++row.base_ok;
@@ -380,13 +400,9 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       sfm_chain_at_kf = sfm_chain;
     }
     // Grey images for the stored pairs: the module's 8-bit conversion of the frame.
-    if (!row.pairs.empty() && row.pairs.back().cur_gray.empty()) {
-      cv::Mat g;
-      image.convertTo(g, CV_8U, 255.0 / (std::ldexp(1.0, cam.bit_depth) - 1.0));
-      row.pairs.back().cur_gray = g;
-    }
-    if (r.keyframe_switched)
-      image.convertTo(kf_gray_copy, CV_8U, 255.0 / (std::ldexp(1.0, cam.bit_depth) - 1.0));
+    if (!row.pairs.empty() && row.pairs.back().cur_gray.empty())
+      row.pairs.back().cur_gray = moduleGray(image, config);
+    if (r.keyframe_switched) kf_gray_copy = moduleGray(image, config);
   }
   row.sfm_heading_err = sfm_chain - last_truth_heading;
   row.gated_out = static_cast<std::size_t>(with->fusion().counters().sfm_rejected);
@@ -394,7 +410,8 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
 }
 
 void repeatability(Row& row, const Config& config) {
-  auto est = sfm::MotionEstimator::create(config.track.model, config.sfm);
+  const CameraModel image_model = sfm::binnedCamera(config.track.model, config.sfm.binning);
+  auto est = sfm::MotionEstimator::create(image_model, config.sfm);
   if (!est) return;
   for (StoredPair& p : row.pairs) {
     if (p.cur_gray.empty() || p.kf_gray.empty()) continue;
@@ -408,7 +425,7 @@ void repeatability(Row& row, const Config& config) {
       const Eigen::Matrix3d R = e.valid ? e.R : Eigen::Matrix3d::Zero();
       if (!first_sfm) first_sfm = R;
       differ_sfm = differ_sfm || std::memcmp(first_sfm->data(), R.data(), sizeof(double) * 9) != 0;
-      const BaselineResult b = baseline(p.kf, p.cur, config.track.model, config.sfm.max_flow_px);
+      const BaselineResult b = baseline(p.kf, p.cur, image_model, config.sfm.max_flow_px);
       const Eigen::Matrix3d Rb = b.ok ? b.R : Eigen::Matrix3d::Zero();
       if (!first_base) first_base = Rb;
       differ_base =
@@ -431,9 +448,10 @@ void featureTiming(const Config& config, int repetitions) {
   o.frames = 12;
   if (auto r = sim::applyOverrides(*scenario, o, config.track.rate_hz); !r) return;
   auto sim = sim::TrackSimulation::create(config, *scenario, sim::TrackSimulationOptions{});
-  auto fx = sfm::FeatureExtractor::create(config.track.model, config.sfm);
+  const CameraModel image_model = sfm::binnedCamera(config.track.model, config.sfm.binning);
+  auto fx = sfm::FeatureExtractor::create(image_model, config.sfm);
   if (!sim || !fx) return;
-  cv::Mat image, gray;
+  cv::Mat image, gray(image_model.height, image_model.width, CV_8UC1);
   (*sim)->render((*sim)->firstFrame() + 10, image);
   sfm::FeatureSet set;
   set.reserve(static_cast<std::size_t>(config.sfm.max_features));
@@ -441,7 +459,12 @@ void featureTiming(const Config& config, int repetitions) {
   std::vector<double> ms;
   for (int i = 0; i < repetitions; ++i) {
     const double c0 = threadCpuMs();
-    fx->extract(image, gray, set);
+    if (config.sfm.binning > 1) {
+      sfm::binToGray(image, config.sfm.binning, config.track.model.bit_depth, gray);
+      fx->extract(gray, gray, set);
+    } else {
+      fx->extract(image, gray, set);
+    }
     ms.push_back(threadCpuMs() - c0);
   }
   std::uint64_t h = 1469598103934665603ull;  // FNV-1a over positions, scores, descriptors
@@ -551,10 +574,34 @@ int main(int argc, char** argv) {
     std::fflush(stdout);
     rows.push_back(std::move(*r));
   }
-  std::optional<Row> timing;
+  // The product's binning against full resolution (binning 1), in two alternating rounds: this
+  // machine's speed drifts by up to 2x over minutes, so the rounds share the drift.
+  std::vector<Row> timings;
   if (timing_frames > 0) {
-    timing = run(*timing_config, "curve-r800", std::nullopt, timing_frames);
-    if (timing) timing->scenario = "timing-1280";
+    std::vector<int> binnings = {timing_config->sfm.binning};
+    if (timing_config->sfm.binning != 1) binnings.push_back(1);
+    for (int round = 0; round < 2; ++round)
+      for (std::size_t i = 0; i < binnings.size(); ++i) {
+        Config c = *timing_config;
+        c.sfm.binning = binnings[i];
+        auto t = run(c, "curve-r800", std::nullopt, timing_frames);
+        if (!t) continue;
+        if (timings.size() <= i) {
+          t->scenario =
+              fmt::format("{}x{} b{}", c.track.model.width, c.track.model.height, binnings[i]);
+          timings.push_back(std::move(*t));
+        } else {
+          Row& r = timings[i];
+          r.time_ms.insert(r.time_ms.end(), t->time_ms.begin(), t->time_ms.end());
+          r.time_feat_ms.insert(r.time_feat_ms.end(), t->time_feat_ms.begin(),
+                                t->time_feat_ms.end());
+          r.cpu_sfm_ms.insert(r.cpu_sfm_ms.end(), t->cpu_sfm_ms.begin(), t->cpu_sfm_ms.end());
+          r.base_time_ms.insert(r.base_time_ms.end(), t->base_time_ms.begin(),
+                                t->base_time_ms.end());
+          r.base_tried += t->base_tried;
+          r.base_ok += t->base_ok;
+        }
+      }
   }
   fmt::print(
       "\n== Yaw rate and heading (targets: rate rms <= 0.02 deg/s on curve-r800, heading "
@@ -605,7 +652,7 @@ int main(int argc, char** argv) {
       "\n== Time per frame, ms (SfM on one OpenCV thread; baseline includes its matching)\n");
   fmt::print("{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n", "scenario", "sfm_med", "sfm_p99",
              "feat_med", "base_med", "base_ok_%", "frames", "cpu_med");
-  if (timing) rows.push_back(std::move(*timing));
+  for (Row& t : timings) rows.push_back(std::move(t));
   for (const Row& r : rows)
     fmt::print("{:<14} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.2f} {:>9.1f} {:>9} {:>9.2f}\n", r.scenario,
                median(r.time_ms), percentile(r.time_ms, 99.0), median(r.time_feat_ms),

@@ -22,3 +22,5 @@ cameras:
 tags:
   decimate: 1.0
   map_sigma_m: 0.0
+sfm:
+  binning: 1                 # already the size the SfM's parameters are set for

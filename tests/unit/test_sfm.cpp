@@ -1,6 +1,7 @@
 // The SfM module (src/sfm) on exactly rendered image pairs: a textured keyframe image painted
 // onto the ground plane and a wall ahead, seen again from a camera that moved and turned by a
 // known amount (one homography per plane, nearest plane wins, cv::remap).
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
@@ -180,6 +181,81 @@ TEST(SfmFeatures, FixedBudgetSpreadOverTheGridInTotalOrder) {
   set16.reserve(1000);
   fx->extract(img16, gray16, set16);
   EXPECT_GT(set16.size(), 900u);
+}
+
+// sfm.binning: each output pixel is the rounded mean of its factor x factor pixels, on the
+// vector path (16-bit, factor 2) and its scalar tail alike, for 16-bit and 8-bit frames.
+TEST(SfmFeatures, BinnedImageIsTheRoundedMeanOfEachBlock) {
+  cv::Mat image16(64, 2 * 77, CV_16UC1), image8(64, 2 * 77, CV_8UC1);
+  std::uint64_t state = 12345;  // a fixed sequence: every value and rounding case, no seed drift
+  for (int y = 0; y < image16.rows; ++y)
+    for (int x = 0; x < image16.cols; ++x) {
+      state = state * 6364136223846793005ull + 1442695040888963407ull;
+      image16.at<std::uint16_t>(y, x) = static_cast<std::uint16_t>((state >> 33) % 1024);
+      image8.at<std::uint8_t>(y, x) = static_cast<std::uint8_t>((state >> 40) & 0xff);
+    }
+  image16.at<std::uint16_t>(0, 0) = image16.at<std::uint16_t>(0, 1) = 1023;  // full scale
+  image16.at<std::uint16_t>(1, 0) = image16.at<std::uint16_t>(1, 1) = 1023;
+  image16.at<std::uint16_t>(5, 40) = 40000;  // beyond 10 bits: counts as 1023
+  cv::Mat wide16;                            // 16 bits: the path without the 16-bit row sum
+  image16.convertTo(wide16, CV_16U, 64.0);
+  wide16.at<std::uint16_t>(7, 9) = 65535;
+  struct Case {
+    const cv::Mat* image;
+    int factor, bits;
+  };
+  for (const Case& k :
+       {Case{&image16, 2, 10}, Case{&wide16, 2, 16}, Case{&image16, 4, 10}, Case{&image8, 2, 8}}) {
+    SCOPED_TRACE(fmt::format("depth {} factor {} bits {}", k.image->depth(), k.factor, k.bits));
+    const int full = (1 << k.bits) - 1;
+    cv::Mat gray(k.image->rows / k.factor, k.image->cols / k.factor, CV_8UC1);
+    binToGray(*k.image, k.factor, k.bits, gray);
+    int exact = 0, ties = 0;
+    for (int y = 0; y < gray.rows; ++y)
+      for (int x = 0; x < gray.cols; ++x) {
+        double sum = 0.0;
+        for (int dy = 0; dy < k.factor; ++dy)
+          for (int dx = 0; dx < k.factor; ++dx)
+            sum += std::min(full,
+                            k.image->depth() == CV_16U
+                                ? k.image->at<std::uint16_t>(k.factor * y + dy, k.factor * x + dx)
+                                : k.image->at<std::uint8_t>(k.factor * y + dy, k.factor * x + dx));
+        const double want = sum * 255.0 / (k.factor * k.factor * full);
+        const int got = gray.at<std::uint8_t>(y, x);
+        if (std::abs(want - std::floor(want) - 0.5) < 1e-4) {  // a tie: float may go either way
+          ++ties;
+          EXPECT_TRUE(got == static_cast<int>(std::floor(want)) ||
+                      got == static_cast<int>(std::ceil(want)))
+              << x << "," << y;
+        } else {
+          exact += got == static_cast<int>(std::lround(want)) ? 1 : 0;
+          ASSERT_EQ(got, static_cast<int>(std::lround(want))) << x << "," << y << " mean " << want;
+        }
+      }
+    EXPECT_GT(exact, gray.rows * gray.cols / 2);  // 8 bits, factor 2: a quarter are ties
+  }
+  cv::Mat gray(32, 77, CV_8UC1);
+  binToGray(image16, 2, 10, gray);
+  EXPECT_EQ(gray.at<std::uint8_t>(0, 0), 255);
+}
+
+// The binned camera sees every ray where the full camera sees it, at the binned pixel.
+TEST(SfmFeatures, BinnedCameraProjectsTheSameRays) {
+  CameraModel cam;
+  cam.distortion = {-0.1, 0.02, 0.001, -0.002, 0.0};
+  for (const int factor : {1, 2, 4}) {
+    const CameraModel b = binnedCamera(cam, factor);
+    EXPECT_EQ(b.width, cam.width / factor);
+    EXPECT_EQ(b.height, cam.height / factor);
+    for (const Eigen::Vector2d& xn :
+         {Eigen::Vector2d(0.0, 0.0), Eigen::Vector2d(0.3, -0.2), Eigen::Vector2d(-0.4, 0.35)}) {
+      const Eigen::Vector2d full = normalisedToPixel(cam, xn);
+      const Eigen::Vector2d binned = normalisedToPixel(b, xn);
+      EXPECT_NEAR(binned.x(), (full.x() + 0.5) / factor - 0.5, 1e-9) << factor;
+      EXPECT_NEAR(binned.y(), (full.y() + 0.5) / factor - 0.5, 1e-9) << factor;
+      EXPECT_LT((pixelToNormalised(b, binned) - xn).norm(), 1e-9);
+    }
+  }
 }
 
 TEST(SfmEstimator, RecoversKnownRotationsOnRenderedPairs) {
@@ -449,13 +525,11 @@ std::vector<unsigned char> trackerRun(int threads) {
   return bytes;
 }
 
-}  // namespace
-
-TEST(SfmTracker, RecoversTheVehiclesTurnAndPitch) {
-  Config c = defaultConfig();
+void recoverTurnAndPitch(const Config& c) {
   const CameraModel& cam = c.track.model;
   auto tracker = SfmTracker::create(c);
   ASSERT_TRUE(tracker.has_value());
+  EXPECT_EQ(tracker->imageModel().width, cam.width / c.sfm.binning);
   const cv::Mat kf_image = texture(1280, 1024, 21);
   const auto planes = scene(cam.mount, 40.0);
   SfmFrame in;
@@ -479,6 +553,18 @@ TEST(SfmTracker, RecoversTheVehiclesTurnAndPitch) {
   EXPECT_LT(std::abs(r.yaw_rad - 0.003), 4.0 * std::sqrt(r.var_yaw));
   EXPECT_EQ(r.keyframe, 0);
   EXPECT_GT(r.direction.x(), 0.99);  // forward, in vehicle axes
+}
+
+}  // namespace
+
+// The 2 x 2 mean (sfm.binning 2, the default) and the single pixels (1) both give the turn.
+TEST(SfmTracker, RecoversTheVehiclesTurnAndPitch) {
+  for (const int binning : {2, 1}) {
+    SCOPED_TRACE(fmt::format("binning {}", binning));
+    Config c = defaultConfig();
+    c.sfm.binning = binning;
+    recoverTurnAndPitch(c);
+  }
 }
 
 // The keyframe is switched at a frame that still has an estimate once fewer than
@@ -658,7 +744,27 @@ TEST(SfmConfig, BadValuesAreRejectedWithFileLineAndKey) {
             "test.yaml:11: sfm.ground_half_width_m: must be in [0.3, 20], got 0.1");
   EXPECT_EQ(errorOf("  keyframe_min_matches: 20\n"),
             "test.yaml:11: sfm.keyframe_min_matches: must be >= sfm.min_matches (30), got 20");
+  EXPECT_EQ(errorOf("  binning: 3\n"), "test.yaml:11: sfm.binning: must be 1, 2 or 4, got 3");
+  EXPECT_EQ(errorOf("  binning: 0\n"), "test.yaml:11: sfm.binning: must be in [1, 4], got 0");
+  EXPECT_EQ(errorOf("  binning: 4\n"), "accepted");
   EXPECT_EQ(errorOf("  gn_iterations: 3\n"), "accepted");
+  {
+    std::string odd = minimal;
+    odd.replace(odd.find("width: 1280"), 11, "width: 1282");
+    auto r = parseConfig(odd + "sfm:\n  binning: 4\n", "test.yaml");
+    ASSERT_FALSE(r.has_value());
+    EXPECT_EQ(r.error().message,
+              "test.yaml:11: sfm.binning: must divide the track camera's size (1282x1024), got 4");
+    std::string tiny = minimal;
+    tiny.replace(tiny.find("width: 1280"), 11, "width: 256");
+    tiny.replace(tiny.find("height: 1024"), 12, "height: 256");
+    tiny.replace(tiny.find("[1400, 0, 640, 0, 1400, 512"), 27, "[280, 0, 128, 0, 280, 128");
+    r = parseConfig(tiny + "sfm:\n  binning: 4\n", "test.yaml");
+    ASSERT_FALSE(r.has_value());
+    EXPECT_EQ(r.error().message,
+              "test.yaml:11: sfm.binning: leaves a 64x64 image, smaller than the 72 px the "
+              "features need");
+  }
   // A budget smaller than the grid is refused by the module itself.
   Config c = defaultConfig();
   c.sfm.max_features = 10;

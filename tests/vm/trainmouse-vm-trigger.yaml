@@ -17,3 +17,5 @@ gpio:
   chip: trainmouse-sim
   trigger_line: CAM_TRIGGER
   trigger_pulse_us: 10000.0 # the longest allowed, so that gpio_sim_watch's sysfs polling sees most
+sfm:
+  binning: 1                 # the half-resolution geometry: already the SfM's working size
