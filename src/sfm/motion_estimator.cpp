@@ -136,6 +136,7 @@ Expected<MotionEstimator> MotionEstimator::create(const CameraModel& camera,
   e.camera_ = camera;
   e.params_ = params;
   e.f_ = camera.fx();
+  e.has_popcnt_ = __builtin_cpu_supports("popcnt") != 0;
   const auto n = static_cast<std::size_t>(params.max_features);
   e.compensated_.reserve(n);
   e.grid_count_.assign(static_cast<std::size_t>(kGridMax) * kGridMax, 0);
@@ -238,8 +239,9 @@ bool MotionEstimator::behindGround(const Match& m, const Eigen::Matrix3d& Rt,
          a < -tolerance_px;
 }
 
-void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& cur,
-                                        const MotionPrediction& p) {
+template <bool kPopcnt>
+[[gnu::always_inline]] inline void MotionEstimator::collectCandidatesWith(
+    const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p) {
   const Eigen::Matrix3d Rt = p.R.transpose();
   compensated_.clear();
   constexpr double kInf = std::numeric_limits<double>::infinity();
@@ -323,8 +325,14 @@ void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& 
           const int j = grid_items_[static_cast<std::size_t>(it)];
           const auto& q = compensated_[static_cast<std::size_t>(j)];
           if (pointSegmentDistance(q, a, b) > margin) continue;
-          const int d =
-              hammingDistance(kf.descriptors[i], cur.descriptors[static_cast<std::size_t>(j)]);
+          const Descriptor& da = kf.descriptors[i];
+          const Descriptor& db = cur.descriptors[static_cast<std::size_t>(j)];
+          int d = 0;
+          if constexpr (kPopcnt)
+            d = __builtin_popcountll(da[0] ^ db[0]) + __builtin_popcountll(da[1] ^ db[1]) +
+                __builtin_popcountll(da[2] ^ db[2]) + __builtin_popcountll(da[3] ^ db[3]);
+          else
+            d = hammingDistance(da, db);
           if (d > params_.descriptor_max_distance) continue;
           // Insert into the k best by (distance, index): a total order, whatever the cell order.
           auto worse = [](const Candidate& x, int dd, int jj) {
@@ -342,6 +350,20 @@ void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& 
     candidate_count_[i] = count;
     if (count > 0) ++out_.candidates;
   }
+}
+
+void MotionEstimator::collectCandidates(const FeatureSet& kf, const FeatureSet& cur,
+                                        const MotionPrediction& p) {
+  if (has_popcnt_)
+    collectCandidatesPopcnt(kf, cur, p);
+  else
+    collectCandidatesWith<false>(kf, cur, p);
+}
+
+// The build targets baseline x86-64; this one function may use POPCNT, checked at create().
+__attribute__((target("popcnt"))) void MotionEstimator::collectCandidatesPopcnt(
+    const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p) {
+  collectCandidatesWith<true>(kf, cur, p);
 }
 
 void MotionEstimator::chooseFirstPass(const FeatureSet& kf, const FeatureSet& cur,

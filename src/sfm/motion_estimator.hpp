@@ -137,6 +137,13 @@ class MotionEstimator {
  private:
   MotionEstimator() = default;
   void collectCandidates(const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p);
+  // The same, compiled for the POPCNT instruction (most of its time is descriptor distances);
+  // called only where the processor has it. Both give the same candidates.
+  void collectCandidatesPopcnt(const FeatureSet& kf, const FeatureSet& cur,
+                               const MotionPrediction& p);
+  template <bool kPopcnt>
+  void collectCandidatesWith(const FeatureSet& kf, const FeatureSet& cur,
+                             const MotionPrediction& p);
   void chooseFirstPass(const FeatureSet& kf, const FeatureSet& cur, const MotionPrediction& p);
   bool refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, const Feature& start,
               Eigen::Vector2d& end_px) const;
@@ -157,6 +164,7 @@ class MotionEstimator {
   CameraModel camera_;
   SfmParams params_;
   double f_ = 1.0;  // focal length, pixels (fx)
+  bool has_popcnt_ = false;
   MotionEstimate out_;
   // Current features compensated by the predicted rotation, bucketed in a grid.
   std::vector<Eigen::Vector2d> compensated_;

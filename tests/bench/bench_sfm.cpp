@@ -361,8 +361,9 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
       const double err = r.yaw_rad - (truth_heading - truth_kf);
       row.sfm_rate.add(err / span);
       if (std::getenv("BENCH_SFM_ROWS") != nullptr)
-        fmt::print("row {} kf {} span {:.3f} yaw {:.6f} err {:.6f} sd {:.6f} kept {}\n", k,
-                   r.keyframe, span, r.yaw_rad, err, std::sqrt(r.var_yaw), r.kept);
+        fmt::print("row {} kf {} span {:.3f} yaw {:.6f} err {:.6f} sd {:.6f} kept {} it {}\n", k,
+                   r.keyframe, span, r.yaw_rad, err, std::sqrt(r.var_yaw), r.kept,
+                   with->sfm()->estimator().last().iterations);
       row.sfm_3s.add(err, std::sqrt(r.var_yaw));
       if (r.var_yaw > 0.0) row.sfm_z.push_back(std::abs(err) / std::sqrt(r.var_yaw));
       sfm_chain = sfm_chain_at_kf + r.yaw_rad;

@@ -183,6 +183,21 @@ TEST(SfmFeatures, FixedBudgetSpreadOverTheGridInTotalOrder) {
   EXPECT_GT(set16.size(), 900u);
 }
 
+// The descriptor distance without POPCNT (the baseline build) counts as the instruction does
+// (the candidate search uses the instruction where the processor has it).
+TEST(SfmFeatures, BitCountWithoutPopcntIsExact) {
+  std::uint64_t x = 0x9e3779b97f4a7c15ull;
+  for (int i = 0; i < 100000; ++i) {
+    x ^= x << 13;
+    x ^= x >> 7;
+    x ^= x << 17;
+    const std::uint64_t v = i % 3 == 0 ? x & (x >> 1) : (i % 3 == 1 ? ~x : x);
+    ASSERT_EQ(popcount64(v), __builtin_popcountll(v)) << std::hex << v;
+  }
+  EXPECT_EQ(popcount64(0), 0);
+  EXPECT_EQ(popcount64(~0ull), 64);
+}
+
 // sfm.binning: each output pixel is the rounded mean of its factor x factor pixels, on the
 // vector path (16-bit, factor 2) and its scalar tail alike, for 16-bit and 8-bit frames.
 TEST(SfmFeatures, BinnedImageIsTheRoundedMeanOfEachBlock) {
