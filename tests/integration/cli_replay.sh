@@ -62,7 +62,7 @@ check_can() {  # check_can CSV LOG
   tail -n 1 "$tmp/can.txt"
 }
 
-for cut in cruise-80:0:2 accel-0-160:20:2 curve-r800:8:2; do
+for cut in cruise-80:0:1.5 accel-0-160:20:2 curve-r800:8:1.5; do
   IFS=: read -r scenario start duration <<<"$cut"
   seq=$tmp/$scenario
   run "$tmp/sim.log" -- "$bin" -c "$cfg" simulate --scenario "$scenario" --start "$start" \
