@@ -137,7 +137,7 @@ void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
   };
   for (int y = 0; y < h; ++y) {
     std::uint8_t* out = gray.ptr<std::uint8_t>(y);
-    int x = 0;
+    std::ptrdiff_t x = 0;  // a pointer offset: 2 * x must not overflow int
     if (image.depth() == CV_16U && factor == 2) {
       const std::uint16_t* r0 = image.ptr<std::uint16_t>(2 * y);
       const std::uint16_t* r1 = image.ptr<std::uint16_t>(2 * y + 1);
@@ -148,7 +148,7 @@ void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
         // lanes by one gives the 2 x 2 sums in 32 bits: the same sums as below, fewer steps.
         const cv::v_int16x8 ones = cv::v_setall_s16(1);
         const cv::v_uint16x8 top = cv::v_setall_u16(static_cast<std::uint16_t>(full));
-        auto sums = [&](int x0) {  // outputs x0 .. x0 + 3
+        auto sums = [&](std::ptrdiff_t x0) {  // outputs x0 .. x0 + 3
           const cv::v_int16x8 rows = cv::v_reinterpret_as_s16(
               cv::v_min(cv::v_load(r0 + 2 * x0), top) + cv::v_min(cv::v_load(r1 + 2 * x0), top));
           return cv::v_round(cv::v_cvt_f32(cv::v_dotprod(rows, ones)) * vs);
@@ -159,26 +159,27 @@ void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
           cv::v_store(out + x, cv::v_pack_u(lo, hi));
         }
       }
-      auto pairSums = [&](int x0) {  // the 8 sums of outputs x0 .. x0 + 7, as 2 x 4 floats
-        cv::v_uint16x8 e0, o0, e1, o1;
-        cv::v_load_deinterleave(r0 + 2 * x0, e0, o0);
-        cv::v_load_deinterleave(r1 + 2 * x0, e1, o1);
-        const cv::v_uint16x8 top = cv::v_setall_u16(static_cast<std::uint16_t>(full));
-        e0 = cv::v_min(e0, top);
-        o0 = cv::v_min(o0, top);
-        e1 = cv::v_min(e1, top);
-        o1 = cv::v_min(o1, top);
-        cv::v_uint32x4 a0, a1, b0, b1, c0, c1, d0, d1;
-        cv::v_expand(e0, a0, a1);
-        cv::v_expand(o0, b0, b1);
-        cv::v_expand(e1, c0, c1);
-        cv::v_expand(o1, d0, d1);
-        const cv::v_int32x4 lo =
-            cv::v_round(cv::v_cvt_f32(cv::v_reinterpret_as_s32(a0 + b0 + c0 + d0)) * vs);
-        const cv::v_int32x4 hi =
-            cv::v_round(cv::v_cvt_f32(cv::v_reinterpret_as_s32(a1 + b1 + c1 + d1)) * vs);
-        return cv::v_pack_u(lo, hi);  // saturated to 0 .. 65535
-      };
+      auto pairSums =
+          [&](std::ptrdiff_t x0) {  // the 8 sums of outputs x0 .. x0 + 7, as 2 x 4 floats
+            cv::v_uint16x8 e0, o0, e1, o1;
+            cv::v_load_deinterleave(r0 + 2 * x0, e0, o0);
+            cv::v_load_deinterleave(r1 + 2 * x0, e1, o1);
+            const cv::v_uint16x8 top = cv::v_setall_u16(static_cast<std::uint16_t>(full));
+            e0 = cv::v_min(e0, top);
+            o0 = cv::v_min(o0, top);
+            e1 = cv::v_min(e1, top);
+            o1 = cv::v_min(o1, top);
+            cv::v_uint32x4 a0, a1, b0, b1, c0, c1, d0, d1;
+            cv::v_expand(e0, a0, a1);
+            cv::v_expand(o0, b0, b1);
+            cv::v_expand(e1, c0, c1);
+            cv::v_expand(o1, d0, d1);
+            const cv::v_int32x4 lo =
+                cv::v_round(cv::v_cvt_f32(cv::v_reinterpret_as_s32(a0 + b0 + c0 + d0)) * vs);
+            const cv::v_int32x4 hi =
+                cv::v_round(cv::v_cvt_f32(cv::v_reinterpret_as_s32(a1 + b1 + c1 + d1)) * vs);
+            return cv::v_pack_u(lo, hi);  // saturated to 0 .. 65535
+          };
       for (; x + 16 <= w; x += 16) cv::v_store(out + x, cv::v_pack(pairSums(x), pairSums(x + 8)));
 #endif
       for (; x < w; ++x)
@@ -208,18 +209,19 @@ void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
       }
 #endif
       for (; x < w; ++x)
-        out[x] = toByte(std::uint32_t{r0[2 * x]} + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
+        out[x] = toByte(static_cast<std::uint32_t>(r0[2 * x]) + r0[2 * x + 1] + r1[2 * x] +
+                        r1[2 * x + 1]);
       continue;
     }
-    for (; x < w; ++x) {
+    for (int xi = 0; xi < w; ++xi) {
       std::uint32_t sum = 0;
       for (int dy = 0; dy < factor; ++dy) {
         const int row = factor * y + dy;
         for (int dx = 0; dx < factor; ++dx)
-          sum += clip(image.depth() == CV_16U ? image.at<std::uint16_t>(row, factor * x + dx)
-                                              : image.at<std::uint8_t>(row, factor * x + dx));
+          sum += clip(image.depth() == CV_16U ? image.at<std::uint16_t>(row, factor * xi + dx)
+                                              : image.at<std::uint8_t>(row, factor * xi + dx));
       }
-      out[x] = toByte(sum);
+      out[xi] = toByte(sum);
     }
   }
 }
@@ -501,11 +503,12 @@ void FeatureExtractor::describe(const Feature& f, Descriptor& d) const {
   // in a local, so that the compiler keeps it in a register.
   const std::uint16_t* base = boxes_.ptr<std::uint16_t>(f.y) + f.x;
   for (std::size_t w = 0; w < d.size(); ++w) {
-    const std::array<int, 2>* t = box_offsets_.data() + 64 * w;
     std::uint64_t word = 0;
 #pragma GCC unroll 64
-    for (unsigned j = 0; j < 64; ++j)
-      word |= static_cast<std::uint64_t>(base[t[j][0]] < base[t[j][1]]) << j;
+    for (std::size_t j = 0; j < 64; ++j) {
+      const auto& t = box_offsets_[64 * w + j];
+      word |= static_cast<std::uint64_t>(base[t[0]] < base[t[1]]) << j;
+    }
     d[w] = word;
   }
 }
