@@ -746,10 +746,10 @@ int runReplay(const Config& config, const ReplayOptions& o) {
       if (const sfm::SfmTracker* tracker = step->sfm(); tracker && out.sfm.valid) {
         const auto& kf = tracker->matchedKeyframeFeatures().points;
         // The SfM works on the binned image: its pixels back to the frame's.
-        const double b = config.sfm.binning;
+        const int b = config.sfm.binning;
         auto framePx = [b](double x, double y) {
-          return cv::Point2f(static_cast<float>((x + 0.5) * b - 0.5),
-                             static_cast<float>((y + 0.5) * b - 0.5));
+          const Eigen::Vector2d q = sfm::unbinnedPixel(Eigen::Vector2d(x, y), b);
+          return cv::Point2f(static_cast<float>(q.x()), static_cast<float>(q.y()));
         };
         for (const auto& m : tracker->estimator().matches()) {
           if (m.kf < 0 || static_cast<std::size_t>(m.kf) >= kf.size()) continue;

@@ -63,6 +63,10 @@ struct FeatureSet {
 // (pixel centres: x' = (x + 0.5) / factor - 0.5); the distortion is in normalised coordinates
 // and stays.
 CameraModel binnedCamera(const CameraModel& camera, int factor);
+// A pixel of the binned image back in the frame's pixels (the inverse of binnedCamera's).
+inline Eigen::Vector2d unbinnedPixel(const Eigen::Vector2d& binned, int factor) {
+  return (binned.array() + 0.5) * factor - 0.5;
+}
 
 // The 8-bit image of the mean over factor x factor pixels of `image` (CV_8UC1 or CV_16UC1 of
 // bit_depth bits; a value above that counts as full scale), rounded to nearest; gray must be

@@ -91,6 +91,8 @@ class SfmTracker {
     return out_.keyframe_switched ? cur_set_ : kf_set_;
   }
   const FeatureSet& currentFeatures() const { return cur_set_; }
+  // The 8-bit (binned) image of the last frame process() was given.
+  const cv::Mat& frameGray() const { return out_.keyframe_switched ? kf_gray_ : cur_gray_; }
   // The prediction of the last process() (for the benchmark's baseline).
   const MotionPrediction& prediction() const { return prediction_; }
 

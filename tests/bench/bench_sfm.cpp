@@ -140,17 +140,6 @@ BaselineResult baseline(const sfm::FeatureSet& kf, const sfm::FeatureSet& cur,
   return r;
 }
 
-// The 8-bit image the module works on (binned by sfm.binning).
-cv::Mat moduleGray(const cv::Mat& image, const Config& config) {
-  const int b = config.sfm.binning;
-  cv::Mat g(image.rows / b, image.cols / b, CV_8UC1);
-  if (b > 1)
-    sfm::binToGray(image, b, config.track.model.bit_depth, g);
-  else
-    image.convertTo(g, CV_8U, 255.0 / (std::ldexp(1.0, config.track.model.bit_depth) - 1.0));
-  return g;
-}
-
 double yawOf(const Eigen::Matrix3d& R_cam, const Eigen::Matrix3d& C) {
   const Eigen::Matrix3d B = C * R_cam.transpose() * C.transpose();
   return std::atan2(B(1, 0), B(0, 0));
@@ -402,8 +391,8 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     }
     // Grey images for the stored pairs: the module's 8-bit conversion of the frame.
     if (!row.pairs.empty() && row.pairs.back().cur_gray.empty())
-      row.pairs.back().cur_gray = moduleGray(image, config);
-    if (r.keyframe_switched) kf_gray_copy = moduleGray(image, config);
+      row.pairs.back().cur_gray = tr->frameGray().clone();
+    if (r.keyframe_switched) kf_gray_copy = tr->frameGray().clone();
   }
   row.sfm_heading_err = sfm_chain - last_truth_heading;
   row.gated_out = static_cast<std::size_t>(with->fusion().counters().sfm_rejected);

@@ -269,6 +269,7 @@ TEST(SfmFeatures, BinnedCameraProjectsTheSameRays) {
       EXPECT_NEAR(binned.x(), (full.x() + 0.5) / factor - 0.5, 1e-9) << factor;
       EXPECT_NEAR(binned.y(), (full.y() + 0.5) / factor - 0.5, 1e-9) << factor;
       EXPECT_LT((pixelToNormalised(b, binned) - xn).norm(), 1e-9);
+      EXPECT_LT((unbinnedPixel(binned, factor) - full).norm(), 1e-9);
     }
   }
 }
