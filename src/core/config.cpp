@@ -356,6 +356,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     auto& p = cfg.fusion;
     p.jerk_psd = m.number("jerk_psd", p.jerk_psd, Range::positive());
     p.yaw_accel_psd = m.number("yaw_accel_psd", p.yaw_accel_psd, Range::positive());
+    p.yaw_jerk_psd = m.number("yaw_jerk_psd", p.yaw_jerk_psd, Range::positive());
     p.distance_scale_sigma =
         m.number("distance_scale_sigma", p.distance_scale_sigma, Range::closed(0.0, 0.1));
     p.shift_bias_sigma = m.number("shift_bias_sigma", p.shift_bias_sigma, Range::closed(0.0, 0.1));

@@ -15,9 +15,10 @@ namespace {
 
 // Priors at the first frame: the run's own chainage and heading start at exactly zero; speed
 // and acceleration are unknown until the correlator has seen two frames.
-constexpr double kPriorSpeedSigma = 50.0;       // m/s, above any train
-constexpr double kPriorAccelSigma = 1.5;        // m/s^2, emergency braking
-constexpr double kPriorYawRateSigma = 0.05;     // rad/s, a 200 m curve at 36 km/h
+constexpr double kPriorSpeedSigma = 50.0;    // m/s, above any train
+constexpr double kPriorAccelSigma = 1.5;     // m/s^2, emergency braking
+constexpr double kPriorYawRateSigma = 0.05;  // rad/s, a 200 m curve at 36 km/h
+constexpr double kPriorYawAccelSigma = 0.1;  // rad/s^2, a 300 m curve entered over 60 m at 160 km/h
 constexpr double kStandstillAccelSigma = 0.05;  // m/s^2 at rest
 // Frames of rest that must follow a frame before its zero-velocity update: the correlator's
 // standstill band (2.5 mm) is left within 15 frames by any start above 0.08 m/s^2.
@@ -26,11 +27,13 @@ constexpr int kStandstillLagFrames = 15;
 // i.e. an acceleration change of sqrt(psd * seconds) = 1.5 m/s^2 within 0.1 s.
 constexpr double kManoeuvreJerkPsd = 22.5;
 constexpr double kManoeuvreSeconds = 0.1;
-// Yaw rate from the curvature seen ahead: it leads the vehicle by the look-ahead distance, so
-// in a transition curve it is wrong by (dkappa/ds) * lookahead; 1e-4 1/m covers a 300 m curve
-// entered over 60 m seen 10 m ahead.
-constexpr double kCurvatureLookaheadError = 1e-4;
-constexpr double kMinSpeedForCurvature = 2.0;  // m/s
+// Yaw rate and acceleration from the rails' curvature at the vehicle and its rate. The fit takes
+// the curvature as linear over the rails it sees (25 m ahead), so where a transition curve begins
+// or ends inside them it is wrong for a moment: these cover the start of a 300 m curve entered
+// over 60 m (curvature rate 5.6e-5 1/m^2).
+constexpr double kCurvatureModelError = 1e-5;      // 1/m
+constexpr double kCurvatureRateModelError = 3e-6;  // 1/m^2
+constexpr double kMinSpeedForCurvature = 2.0;      // m/s
 constexpr int kFixQueue = 32;
 constexpr double kMaxShiftNoiseScale = 25.0;  // a correlator 5x worse than it says: degraded
 // Consecutive accepted shifts before the output is valid: two at the start (speed needs two
@@ -54,7 +57,7 @@ Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params) 
   if (params.tag_lag_frames < 0 || params.tag_lag_frames > 600)
     return fail(
         fmt::format("fusion.tag_lag_frames: must be in 0 .. 600, got {}", params.tag_lag_frames));
-  if (!(params.jerk_psd > 0.0) || !(params.yaw_accel_psd > 0.0) ||
+  if (!(params.jerk_psd > 0.0) || !(params.yaw_accel_psd > 0.0) || !(params.yaw_jerk_psd > 0.0) ||
       !(params.standstill_speed_sigma > 0.0) || !(params.distance_scale_sigma >= 0.0) ||
       !(params.shift_bias_sigma >= 0.0))
     return fail("fusion: process noise, standstill sigma and scale sigma must be positive");
@@ -64,6 +67,7 @@ Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params) 
 NavigationFusion::NavigationFusion(const FusionParams& params) : params_(params) {
   noise_.jerk_psd = params.jerk_psd;
   noise_.yaw_accel_psd = params.yaw_accel_psd;
+  noise_.yaw_jerk_psd = params.yaw_jerk_psd;
   gate1_ = boost::math::quantile(boost::math::chi_squared(1.0), params.gate_probability);
   gate2_ = boost::math::quantile(boost::math::chi_squared(2.0), params.gate_probability);
   bound_z_ =
@@ -79,6 +83,7 @@ void NavigationFusion::initialise(const CorrelatorObservation& obs) {
   P(kV, kV) = kPriorSpeedSigma * kPriorSpeedSigma;
   P(kA, kA) = kPriorAccelSigma * kPriorAccelSigma;
   P(kYawRate, kYawRate) = kPriorYawRateSigma * kPriorYawRateSigma;
+  P(kYawAccel, kYawAccel) = kPriorYawAccelSigma * kPriorYawAccelSigma;
   P(kScale, kScale) = params_.distance_scale_sigma * params_.distance_scale_sigma;
   P(kShiftBias, kShiftBias) = params_.shift_bias_sigma * params_.shift_bias_sigma;
   filter_.reset(obs.t_ns, x, P);
@@ -248,15 +253,29 @@ void NavigationFusion::runStep(Step& step, bool first) {
   }
 
   const double v = filter_.x()(kV);
-  if (obs.has_curvature && std::abs(v) > kMinSpeedForCurvature && obs.curvature_var >= 0.0) {
-    MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
+  if (obs.has_curvature && std::abs(v) > kMinSpeedForCurvature && obs.curvature_var >= 0.0 &&
+      obs.curvature_rate_var >= 0.0) {
+    // Yaw rate kappa v and acceleration kappa' v^2 + kappa a. Speed and acceleration enter as
+    // considered, not estimated: the rails' shape says nothing about how fast the train goes.
+    const double a = filter_.x()(kA);
+    const double kappa = obs.curvature_1pm, rate = obs.curvature_rate_1pm2;
+    MeasurementMatrix<2> H = MeasurementMatrix<2>::Zero();
     H(0, kYawRate) = 1.0;
-    const double kappa = obs.curvature_1pm;
-    const Eigen::Matrix<double, 1, 1> y(kappa * v - filter_.x()(kYawRate));
-    const double look = v * kCurvatureLookaheadError;
-    const Eigen::Matrix<double, 1, 1> R(v * v * obs.curvature_var +
-                                        kappa * kappa * filter_.P()(kV, kV) + look * look);
-    const UpdateResult r = filter_.update<1>(H, y, R, gate1_, true);
+    H(1, kYawAccel) = 1.0;
+    const Eigen::Vector2d y(kappa * v - filter_.x()(kYawRate),
+                            rate * v * v + kappa * a - filter_.x()(kYawAccel));
+    Eigen::Matrix2d fit;
+    fit << obs.curvature_var + kCurvatureModelError * kCurvatureModelError, obs.curvature_cov,
+        obs.curvature_cov,
+        obs.curvature_rate_var + kCurvatureRateModelError * kCurvatureRateModelError;
+    Eigen::Matrix2d J;  // of (yaw rate, yaw acceleration) by (kappa, kappa')
+    J << v, 0.0, a, v * v;
+    Eigen::Matrix2d G;  // by (v, a)
+    G << kappa, 0.0, 2.0 * rate * v, kappa;
+    Eigen::Matrix2d Pva;
+    Pva << filter_.P()(kV, kV), filter_.P()(kV, kA), filter_.P()(kA, kV), filter_.P()(kA, kA);
+    const Eigen::Matrix2d R = J * fit * J.transpose() + G * Pva * G.transpose();
+    const UpdateResult r = filter_.update<2>(H, y, R, gate2_, true);
     if (first) ++(r.accepted ? counters_.curvature_accepted : counters_.curvature_rejected);
   }
 

@@ -30,9 +30,12 @@ struct CorrelatorObservation {
   std::int64_t keyframe = -1;  // the keyframe in use after this frame
   bool standstill = false;     // the correlator sees the train at rest
   bool motion_start = false;   // first frame of motion after rest
-  bool has_curvature = false;  // the track's curvature ahead, from the rails
+  bool has_curvature = false;  // the track's curvature at the vehicle and its rate, from the rails
   double curvature_1pm = 0.0;
   double curvature_var = 0.0;
+  double curvature_rate_1pm2 = 0.0;
+  double curvature_rate_var = 0.0;
+  double curvature_cov = 0.0;
   // The SfM module (src/sfm) on the same frame: the vehicle's yaw since its keyframe
   // `rotation_keyframe` (frame number), and the keyframe it uses after this frame.
   bool rotation_expected = false;  // the SfM runs and this frame should have given a rotation

@@ -19,9 +19,12 @@ void TrainMotionFilter::predict(std::int64_t t_ns, const MotionNoise& noise) {
   F(kS, kA) = 0.5 * dt * dt;
   F(kV, kA) = dt;
   F(kHeading, kYawRate) = dt;
+  F(kHeading, kYawAccel) = 0.5 * dt * dt;
+  F(kYawRate, kYawAccel) = dt;
   x_ = F * x_;
-  // White jerk into (s, v, a) and white yaw acceleration into (heading, yaw rate), integrated
-  // exactly over dt (so a dropped frame costs the right amount of certainty).
+  // White jerk into (s, v, a), white yaw jerk into (heading, yaw rate, yaw acceleration) and
+  // white yaw acceleration into (heading, yaw rate), integrated exactly over dt (so a dropped
+  // frame costs the right amount of certainty).
   StateMatrix Q = StateMatrix::Zero();
   const double dt2 = dt * dt, dt3 = dt2 * dt, dt4 = dt3 * dt, dt5 = dt4 * dt;
   const double qj = noise.jerk_psd;
@@ -35,6 +38,14 @@ void TrainMotionFilter::predict(std::int64_t t_ns, const MotionNoise& noise) {
   Q(kHeading, kHeading) = qy * dt3 / 3.0;
   Q(kHeading, kYawRate) = Q(kYawRate, kHeading) = qy * dt2 / 2.0;
   Q(kYawRate, kYawRate) = qy * dt;
+  const double qyj = noise.yaw_jerk_psd;
+  Q(kHeading, kHeading) += qyj * dt5 / 20.0;
+  Q(kHeading, kYawRate) += qyj * dt4 / 8.0;
+  Q(kYawRate, kHeading) += qyj * dt4 / 8.0;
+  Q(kHeading, kYawAccel) = Q(kYawAccel, kHeading) = qyj * dt3 / 6.0;
+  Q(kYawRate, kYawRate) += qyj * dt3 / 3.0;
+  Q(kYawRate, kYawAccel) = Q(kYawAccel, kYawRate) = qyj * dt2 / 2.0;
+  Q(kYawAccel, kYawAccel) = qyj * dt;
   P_ = F * P_ * F.transpose() + Q;
   P_ = 0.5 * (P_ + P_.transpose()).eval();
 }

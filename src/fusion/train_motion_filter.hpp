@@ -1,8 +1,8 @@
 #pragma once
 // The train's motion as an extended Kalman filter state. A train is a heavy body on a fixed
 // path: its along-track motion is driven by a jerk that traction and brakes keep small, and its
-// heading by the curvature of the track under it. Fixed-size Eigen types only: predict and
-// update never allocate.
+// heading by the curvature of the track under it, which transition curves change linearly.
+// Fixed-size Eigen types only: predict and update never allocate.
 #include <Eigen/Core>
 #include <cstdint>
 
@@ -15,6 +15,7 @@ enum StateIndex : int {
   kA,                // acceleration, m/s^2
   kHeading,          // planar heading relative to the start of the run, rad
   kYawRate,          // rad/s
+  kYawAccel,         // rad/s^2: a transition curve is a ramp of the yaw rate
   kScale,            // relative error of the correlator's distance scale: it reads (1 + k) * true
   kKeyframeS,        // s at the capture of the correlator's keyframe (a clone of kS)
   kChainageOffset,   // absolute route chainage - s, once tag fixes gave it
@@ -32,7 +33,8 @@ using MeasurementMatrix = Eigen::Matrix<double, M, kStateSize>;
 
 struct MotionNoise {
   double jerk_psd = 0.5;        // (m/s^3)^2 / Hz
-  double yaw_accel_psd = 1e-6;  // (rad/s^2)^2 / Hz
+  double yaw_accel_psd = 1e-6;  // white yaw acceleration into the yaw rate, (rad/s^2)^2 / Hz
+  double yaw_jerk_psd = 1e-5;   // white yaw jerk into the yaw acceleration, (rad/s^3)^2 / Hz
 };
 
 struct UpdateResult {

@@ -11,11 +11,14 @@ namespace trainmouse::mouse {
 
 namespace {
 
-// Fitted: pitch, yaw, height and lateral offset of the mount, track curvature, rail head width.
+// Fitted: pitch, yaw, height and lateral offset of the mount, track curvature at the vehicle and
+// its rate along the track, rail head width. The rate is fitted because a transition curve seen
+// over 25 m with one curvature reads as the curvature some 11 m ahead: a lead the yaw rate would
+// carry through the whole clothoid.
 // Two parallel rails fix the rail plane only up to one combination of roll and height (each
 // image line gives a direction, not a depth), so roll stays at the calibrated mount: the body
 // rolls little over its own rails.
-constexpr int kParams = 6;
+constexpr int kParams = 7;
 constexpr int kPolylinePoints = 48;
 using Params = Eigen::Matrix<double, kParams, 1>;
 using Normal = Eigen::Matrix<double, kParams, kParams>;
@@ -35,10 +38,11 @@ Eigen::Matrix3d cross(const Eigen::Vector3d& w) {
   return m;
 }
 
-// Lateral position of a rail head edge at x ahead, vehicle frame.
+// Lateral position of a rail head edge at x ahead, vehicle frame: curvature kappa + rate * x.
 double railEdgeY(int side, bool outer, double half_gauge, double head_width, double kappa,
-                 double x) {
-  return side * (half_gauge + (outer ? head_width : 0.0)) + 0.5 * kappa * x * x;
+                 double rate, double x) {
+  return side * (half_gauge + (outer ? head_width : 0.0)) + 0.5 * kappa * x * x +
+         rate * x * x * x / 6.0;
 }
 
 template <class Pixel>
@@ -120,8 +124,10 @@ bool TrackPoseEstimator::findEdges(const cv::Mat& raw, const TrackPose& prior, d
     for (int k = 0; k < kPolylinePoints; ++k) {
       const double x = 1.0 * std::pow((params_.far_m + 10.0) / 1.0,
                                       static_cast<double>(k) / (kPolylinePoints - 1));
-      const Eigen::Vector3d P(
-          x, railEdgeY(side, outer, half_gauge, prior.head_width_m, prior.curvature_1pm, x), 0.0);
+      const Eigen::Vector3d P(x,
+                              railEdgeY(side, outer, half_gauge, prior.head_width_m,
+                                        prior.curvature_1pm, prior.curvature_rate_1pm2, x),
+                              0.0);
       const Eigen::Vector3d pc = R.transpose() * (P - C);
       if (pc.z() > 1e-3) polyline_.push_back(projectToPixel(camera_, pc));
     }
@@ -185,7 +191,7 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
   Params p;
   p << start.mount.pitch_rad - base.pitch_rad, start.mount.yaw_rad - base.yaw_rad,
       start.mount.height_m - base.height_m, start.mount.y_m - base.y_m, start.curvature_1pm,
-      start.head_width_m;
+      start.head_width_m, start.curvature_rate_1pm2;
   inlier_.assign(samples_.size(), 1);
   r0_.resize(samples_.size());
 
@@ -199,7 +205,7 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
     const Eigen::Matrix3d dR_pitch = Rz * Ry * cross(Eigen::Vector3d::UnitY()) * rest;
     const Eigen::Matrix3d dR_yaw = cross(Eigen::Vector3d::UnitZ()) * R;
     const Eigen::Vector3d C = cameraCentreInVehicle(m);
-    const double kappa = q[4], head = q[5];
+    const double kappa = q[4], head = q[5], rate = q[6];
     for (std::size_t i = 0; i < samples_.size(); ++i) {
       const EdgeSample& s = samples_[i];
       const Eigen::Vector3d xt(s.xn, s.yn, 1.0);
@@ -210,13 +216,14 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
       }
       const double t = -C.z() / ray.z();
       const Eigen::Vector3d X = C + t * ray;
-      const double miss = X.y() - railEdgeY(s.side, s.outer, half_gauge, head, kappa, X.x());
+      const double miss = X.y() - railEdgeY(s.side, s.outer, half_gauge, head, kappa, rate, X.x());
       const double r = miss * f / t;
       r0_[i] = r;
       if (!A || !inlier_[i]) continue;
-      // d(miss)/dX = (-kappa x, 1, 0); t = -C_z / ray_z.
+      // d(miss)/dX = (-(kappa x + rate x^2 / 2), 1, 0); t = -C_z / ray_z.
+      const double slope = (kappa + 0.5 * rate * X.x()) * X.x();
       auto dr = [&](const Eigen::Vector3d& dX, double dt) {
-        return (dX.y() - kappa * X.x() * dX.x()) * f / t - r * dt / t;
+        return (dX.y() - slope * dX.x()) * f / t - r * dt / t;
       };
       Params J;
       {
@@ -236,6 +243,7 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
       J[3] = dr(Eigen::Vector3d::UnitY(), 0.0);
       J[4] = -0.5 * X.x() * X.x() * f / t;
       J[5] = s.outer ? -s.side * f / t : 0.0;
+      J[6] = -X.x() * X.x() * X.x() / 6.0 * f / t;
       A->noalias() += J * J.transpose();
       b->noalias() += J * r;
     }
@@ -280,18 +288,21 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
   TrackPose pose;
   pose.mount = applyParams(base, p);
   pose.curvature_1pm = p[4];
+  pose.curvature_rate_1pm2 = p[6];
   pose.head_width_m = p[5];
   pose.rms_px = rms;
   pose.edge_points = used;
   pose.valid = p.allFinite() && used >= params_.min_points && rms <= 1.0 && std::abs(p[0]) < 0.1 &&
                std::abs(p[1]) < 0.1 && std::abs(p[2]) < 0.5 && std::abs(p[3]) < 0.5 &&
-               std::abs(p[4]) < 0.02 && p[5] > 0.02 && p[5] < 0.2;
+               std::abs(p[4]) < 0.02 && p[5] > 0.02 && p[5] < 0.2 && std::abs(p[6]) < 1e-3;
   // Covariance of pitch and height from the fit, with the residual scale of the edge points.
   const Normal cov = A_last.ldlt().solve(Normal::Identity()) * (rms * rms);
   pose.pitch_var = cov(0, 0);
   pose.height_var = cov(2, 2);
   pose.pitch_height_cov = cov(0, 2);
   pose.curvature_var = cov(4, 4);
+  pose.curvature_rate_var = cov(6, 6);
+  pose.curvature_cov = cov(4, 6);
   return pose;
 }
 

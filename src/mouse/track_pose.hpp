@@ -2,8 +2,8 @@
 // The camera's pose over the track, frame by frame, from the two rails: their inner edges are
 // lines on the rail plane a known gauge apart, so their vanishing point and their width in the
 // image give the camera's pitch, yaw and height over the rails (the body pitches and heaves on
-// its suspension, which a fixed rectification cannot follow). Curvature of the track is fitted
-// too, so that curves do not read as yaw or pitch.
+// its suspension, which a fixed rectification cannot follow). Curvature of the track (and its rate,
+// in transition curves) is fitted too, so that curves do not read as yaw or pitch.
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
 #include <vector>
@@ -14,16 +14,19 @@
 namespace trainmouse::mouse {
 
 struct TrackPose {
-  Mount mount;                 // the camera's mount as seen over the rails this frame
-  double curvature_1pm = 0.0;  // track curvature ahead, 1/m, positive to the left
-  double head_width_m = 0.07;  // rail head width, fitted (UIC 60: 0.072)
-  double rms_px = 0.0;         // rms distance of the edge points from the fitted rails
+  Mount mount;                       // the camera's mount as seen over the rails this frame
+  double curvature_1pm = 0.0;        // track curvature at the vehicle, 1/m, positive to the left
+  double curvature_rate_1pm2 = 0.0;  // its change per metre ahead (transition curves), 1/m^2
+  double head_width_m = 0.07;        // rail head width, fitted (UIC 60: 0.072)
+  double rms_px = 0.0;               // rms distance of the edge points from the fitted rails
   // Variances of the fitted pitch (rad^2) and height (m^2), and their covariance; the edge
   // points are taken as independent, so these are lower bounds.
   double pitch_var = 0.0, height_var = 0.0, pitch_height_cov = 0.0;
-  double curvature_var = 0.0;  // (1/m)^2, same caveat
-  int edge_points = 0;         // edge points used
-  bool valid = false;          // false: too few rail edges found; the nominal mount is kept
+  double curvature_var = 0.0;       // (1/m)^2, same caveat
+  double curvature_rate_var = 0.0;  // (1/m^2)^2
+  double curvature_cov = 0.0;       // of curvature and its rate, 1/m^3
+  int edge_points = 0;              // edge points used
+  bool valid = false;               // false: too few rail edges found; the nominal mount is kept
 };
 
 struct TrackPoseParams {

@@ -22,6 +22,9 @@ fusion::CorrelatorObservation correlatorObservation(const mouse::OdometryEstimat
   o.has_curvature = e.valid && e.pose.valid && e.pose.curvature_var > 0.0;
   o.curvature_1pm = e.pose.curvature_1pm;
   o.curvature_var = e.pose.curvature_var;
+  o.curvature_rate_1pm2 = e.pose.curvature_rate_1pm2;
+  o.curvature_rate_var = e.pose.curvature_rate_var;
+  o.curvature_cov = e.pose.curvature_cov;
   return o;
 }
 

@@ -326,10 +326,17 @@ std::optional<Row> run(const Config& config, const std::string& name, std::optio
     }
     if (n.fused.valid) row.fused_rate_nosfm.add(n.fused.yaw_rate_rps - gt.yaw_rate_rps);
     if (std::getenv("BENCH_SFM_ROWS") != nullptr)
-      fmt::print("fus {} s {:.2f} truth {:.6f} with {:.6f} sd {:.6f} without {:.6f} sd {:.6f}\n", k,
-                 gt.s_m, gt.yaw_rate_rps, o.fused.yaw_rate_rps - gt.yaw_rate_rps,
-                 std::sqrt(o.fused.var_yaw_rate), n.fused.yaw_rate_rps - gt.yaw_rate_rps,
-                 std::sqrt(n.fused.var_yaw_rate));
+      fmt::print(
+          "fus {} s {:.2f} truth {:.6f} with {:.6f} sd {:.6f} without {:.6f} sd {:.6f} rails {} "
+          "{:.6f} sd {:.6f} v {:.3f} accel {:.6f} sd {:.6f} filter {:.6f}\n",
+          k, gt.s_m, gt.yaw_rate_rps, o.fused.yaw_rate_rps - gt.yaw_rate_rps,
+          std::sqrt(o.fused.var_yaw_rate), n.fused.yaw_rate_rps - gt.yaw_rate_rps,
+          std::sqrt(n.fused.var_yaw_rate), n.odometry.pose.valid ? 1 : 0,
+          n.odometry.pose.curvature_1pm * gt.v_mps - gt.yaw_rate_rps,
+          std::sqrt(n.odometry.pose.curvature_var) * gt.v_mps, gt.v_mps,
+          n.odometry.pose.curvature_rate_1pm2 * gt.v_mps * gt.v_mps,
+          std::sqrt(n.odometry.pose.curvature_rate_var) * gt.v_mps * gt.v_mps,
+          without->fusion().filter().x()(fusion::kYawAccel));
     row.heading_err = o.fused.heading_rad - truth_heading;
     row.heading_err_nosfm = n.fused.heading_rad - truth_heading;
     last_truth_heading = truth_heading;

@@ -166,6 +166,7 @@ TEST(Config, ShippedConfigEqualsStructDefaults) {
   EXPECT_EQ(c.fusion.tag_lag_frames, d.fusion.tag_lag_frames);
   EXPECT_EQ(c.fusion.confidence, d.fusion.confidence);
   EXPECT_EQ(c.fusion.yaw_accel_psd, d.fusion.yaw_accel_psd);
+  EXPECT_EQ(c.fusion.yaw_jerk_psd, d.fusion.yaw_jerk_psd);
   EXPECT_EQ(c.fusion.distance_scale_sigma, d.fusion.distance_scale_sigma);
   EXPECT_EQ(c.fusion.shift_bias_sigma, d.fusion.shift_bias_sigma);
   EXPECT_EQ(c.fusion.standstill_speed_sigma, d.fusion.standstill_speed_sigma);

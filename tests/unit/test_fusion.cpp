@@ -7,6 +7,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <algorithm>
 #include <boost/math/distributions/chi_squared.hpp>
 #include <boost/math/distributions/normal.hpp>
 #include <cmath>
@@ -446,6 +447,60 @@ TEST(Fusion, BoundsStayWellInsideTheEtcsEnvelopeBetweenFixes) {
     worst = std::max(worst, (e.s_upper_m - e.s_m) / envelope);
   }
   EXPECT_LT(worst, 0.05) << "bound half-width / ETCS envelope";
+}
+
+// A curve entered over a transition (clothoid): the curvature grows linearly with distance, so
+// the yaw rate is a ramp. The rails give the curvature at the vehicle and its rate, with noise
+// as large as the fit reports; the yaw rate must follow the ramp without lag.
+TEST(Fusion, YawRateFollowsATransitionCurveWithoutLag) {
+  constexpr double v = 27.78;  // 100 km/h
+  constexpr double radius = 800.0, transition = 80.0, entry = 60.0;
+  constexpr double sigma_kappa = 3e-5, sigma_rate = 3e-6;
+  auto kappaAt = [&](double s) { return std::clamp((s - entry) / transition, 0.0, 1.0) / radius; };
+  auto rateAt = [&](double s) {
+    return s > entry && s < entry + transition ? 1.0 / (radius * transition) : 0.0;
+  };
+  const int frames = static_cast<int>((entry + transition + 80.0) / v / kDt);
+  std::vector<Truth> truth;
+  for (int i = 0; i < frames; ++i)
+    truth.push_back(
+        {static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), v * i * kDt, v, 0.0});
+  std::mt19937_64 rng(21);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  auto obs = observe(truth, CorrelatorModel{}, rng);
+  NavigationFusion f = makeFusion(testParams());
+  double heading = 0.0;
+  double sum_ramp = 0.0, ss_all = 0.0, worst_z = 0.0;
+  int ramp = 0, all = 0, inside3 = 0;
+  for (std::size_t i = 0; i < obs.size(); ++i) {
+    const double s = truth[i].s;
+    obs[i].has_curvature = true;
+    obs[i].curvature_1pm = kappaAt(s) + sigma_kappa * n01(rng);
+    obs[i].curvature_var = sigma_kappa * sigma_kappa;
+    obs[i].curvature_rate_1pm2 = rateAt(s) + sigma_rate * n01(rng);
+    obs[i].curvature_rate_var = sigma_rate * sigma_rate;
+    const FusedEstimate e = f.process(obs[i]);
+    if (i > 0) heading += 0.5 * (kappaAt(s) + kappaAt(truth[i - 1].s)) * v * kDt;
+    if (!e.valid || s < 20.0) continue;
+    const double err = e.yaw_rate_rps - kappaAt(s) * v;
+    const double z = std::abs(err) / std::sqrt(e.var_yaw_rate);
+    if (std::getenv("DBG") && i % 10 == 0) std::printf("s %.1f err %.4f sd %.4f acc %.4f\n", s, err * 57.3, std::sqrt(e.var_yaw_rate) * 57.3, f.filter().x()(kYawAccel) * 57.3);
+    ++all;
+    ss_all += err * err;
+    inside3 += z <= 3.0;
+    worst_z = std::max(worst_z, z);
+    if (s > entry + 10.0 && s < entry + transition) {
+      ++ramp;
+      sum_ramp += err;
+    }
+  }
+  ASSERT_GT(ramp, 100);
+  const double deg = 180.0 / M_PI;
+  // A random-walk yaw rate lags the ramp (0.69 deg/s^2 here) by a tenth of a degree per second.
+  EXPECT_LT(std::abs(sum_ramp / ramp) * deg, 0.005) << "mean yaw-rate error in the ramp, deg/s";
+  EXPECT_LT(std::sqrt(ss_all / all) * deg, 0.01) << "rms yaw-rate error, deg/s";
+  EXPECT_GE(static_cast<double>(inside3) / all, 0.97) << "worst |error| / sigma " << worst_z;
+  EXPECT_LT(std::abs(f.filter().x()(kHeading) - heading) * deg, 0.01) << "heading, deg";
 }
 
 TEST(Fusion, IdenticalInputsGiveBitIdenticalOutputs) {

@@ -318,6 +318,38 @@ TEST(TrackPoseEstimator, FollowsBodyPitchAndBounce) {
   }
 }
 
+// In a transition curve the curvature grows along the rails the camera sees (25 m ahead): one
+// curvature fitted to them reads it some 11 m ahead of the vehicle. The fit must give the
+// curvature at the vehicle and its rate.
+TEST(TrackPoseEstimator, ReadsTheCurvatureAtTheVehicleAndItsRateInATransition) {
+  const Config cfg = smallCameraConfig();
+  const RenderedCut cut = render(cfg, "curve-r800", 5.0, 8);  // 139 m: entry clothoid 120-200 m
+  auto rect = Rectifier::create(cfg.track.model, cfg.rectified);
+  ASSERT_TRUE(rect);
+  TrackPoseParams params;
+  params.gauge_m = cfg.track_gauge_m;
+  TrackPoseEstimator est(cfg.track.model, rect->geometry(), params);
+  double sum_kappa = 0.0, sum_rate = 0.0, sum_z = 0.0;
+  double true_rate = 0.0;
+  const int n = static_cast<int>(cut.frames.size());
+  for (int i = 0; i < n; ++i) {
+    const TrackPose p = est.estimate(cut.frames[static_cast<std::size_t>(i)]);
+    ASSERT_TRUE(p.valid) << "frame " << i;
+    const GroundTruthRow gt = cut.sim->groundTruth(cut.numbers[static_cast<std::size_t>(i)]);
+    const GroundTruthRow next = cut.sim->groundTruth(cut.numbers[static_cast<std::size_t>(i)] + 1);
+    const double kappa = gt.yaw_rate_rps / gt.v_mps;
+    true_rate = (next.yaw_rate_rps / next.v_mps - kappa) / (next.s_m - gt.s_m);
+    sum_kappa += p.curvature_1pm - kappa;
+    sum_rate += p.curvature_rate_1pm2;
+    sum_z += std::abs(p.curvature_1pm - kappa) / std::sqrt(p.curvature_var);
+  }
+  ASSERT_NEAR(true_rate, 1.0 / (800.0 * 80.0), 1e-7);
+  // The lead of one fitted curvature would be 1.7e-4 1/m here.
+  EXPECT_LT(std::abs(sum_kappa / n), 3e-5) << "mean curvature error, 1/m";
+  EXPECT_NEAR(sum_rate / n, true_rate, 0.25 * true_rate) << "mean curvature rate, 1/m^2";
+  EXPECT_LT(sum_z / n, 3.0) << "mean |error| / sigma of the curvature";
+}
+
 TEST(TrackOdometer, ShortCruiseWithinDistanceBoundAndDeterministic) {
   const Config cfg = smallCameraConfig();
   const RenderedCut cut = render(cfg, "cruise-80", 2.0, 40);
