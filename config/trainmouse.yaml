@@ -217,8 +217,13 @@ tags:
 fusion:
   jerk_psd: 0.5            # process noise: power spectral density of the jerk, (m/s^3)^2/Hz
                            # (> 0). Raise it for lines with frequent hard braking
-  yaw_accel_psd: 1.0e-6    # process noise of the yaw rate, (rad/s^2)^2/Hz (> 0): how fast the
-                           # curvature under the train can change (transition curves)
+  yaw_accel_psd: 4.0e-7    # process noise of the yaw rate, (rad/s^2)^2/Hz (> 0): white yaw
+                           # acceleration, for what the rails' model of the curvature (linear
+                           # over the 25 m seen) misses. 4e-7 gave 0.014 deg/s rms and 99.2 %
+                           # within 3 sigma on bench_sfm's curve-r800; 1e-7 gives less error but
+                           # an overconfident sigma where a transition curve begins or ends
+  yaw_jerk_psd: 1.0e-5     # process noise of the yaw acceleration, (rad/s^3)^2/Hz (> 0): a
+                           # transition curve ramps the yaw rate, its ends step the acceleration
   distance_scale_sigma: 1.0e-4  # relative 1-sigma error of the correlator's distance scale
                            # (0 .. 0.1): the scale comes from the track gauge seen in the image,
                            # so the gauge's tolerance on the line (mm / 1435) belongs here.

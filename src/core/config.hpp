@@ -108,7 +108,7 @@ struct TagParams {
 
 struct FusionParams {
   double jerk_psd = 0.5;                  // process noise, (m/s^3)^2 / Hz
-  double yaw_accel_psd = 1e-6;            // process noise of the yaw rate, (rad/s^2)^2 / Hz
+  double yaw_accel_psd = 4e-7;            // process noise of the yaw rate, (rad/s^2)^2 / Hz
   double yaw_jerk_psd = 1e-5;             // of the yaw acceleration, (rad/s^3)^2 / Hz
   double distance_scale_sigma = 1e-4;     // relative 1-sigma error of the correlator's scale
   double shift_bias_sigma = 3e-4;         // m, error shared by all shifts against one keyframe

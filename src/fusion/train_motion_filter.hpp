@@ -33,7 +33,7 @@ using MeasurementMatrix = Eigen::Matrix<double, M, kStateSize>;
 
 struct MotionNoise {
   double jerk_psd = 0.5;        // (m/s^3)^2 / Hz
-  double yaw_accel_psd = 1e-6;  // white yaw acceleration into the yaw rate, (rad/s^2)^2 / Hz
+  double yaw_accel_psd = 4e-7;  // white yaw acceleration into the yaw rate, (rad/s^2)^2 / Hz
   double yaw_jerk_psd = 1e-5;   // white yaw jerk into the yaw acceleration, (rad/s^3)^2 / Hz
 };
 
