@@ -6,6 +6,9 @@
 #include <cmath>
 #include <opencv2/core/hal/intrin.hpp>
 #include <opencv2/imgproc.hpp>
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 namespace trainmouse::sfm {
 
@@ -98,6 +101,9 @@ Expected<FeatureExtractor> FeatureExtractor::create(const CameraModel& camera,
   e.boxes_ = cv::Mat::zeros(camera.height, camera.width, CV_16UC1);
   e.column_sums_.assign(static_cast<std::size_t>(camera.width), 0);
   e.score_ = cv::Mat::zeros(camera.height, camera.width, CV_32S);
+#if defined(__x86_64__) && CV_SIMD128
+  e.has_avx2_ = __builtin_cpu_supports("avx2") != 0;
+#endif
   const std::size_t lattice = static_cast<std::size_t>(camera.width / kStride + 1) *
                               static_cast<std::size_t>(camera.height / kStride + 1);
   e.corners_.reserve(lattice);
@@ -123,7 +129,50 @@ CameraModel binnedCamera(const CameraModel& camera, int factor) {
   return b;
 }
 
-void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
+#if defined(__x86_64__)
+namespace {
+
+// binToGray's vector path for 2 x 2 blocks of at most 14 bits, 32 outputs at a time with AVX2:
+// the same clipping, 16-bit row sum, pairwise multiply-add, float scaling and rounding (the
+// processor's to-nearest-even) as the 128-bit path. Returns the outputs done.
+__attribute__((target("avx2"))) std::ptrdiff_t binRowAvx2(const std::uint16_t* r0,
+                                                          const std::uint16_t* r1,
+                                                          std::uint8_t* out, std::ptrdiff_t w,
+                                                          std::uint16_t full, float scale) {
+  const __m256i top = _mm256_set1_epi16(static_cast<short>(full));
+  const __m256i ones = _mm256_set1_epi16(1);
+  const __m256 vs = _mm256_set1_ps(scale);
+  const __m256i order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+  std::ptrdiff_t x = 0;
+  for (; x + 32 <= w; x += 32) {
+    __m256i s[4];
+    for (std::ptrdiff_t k = 0; k < 4; ++k) {  // outputs x + 8k .. x + 8k + 7
+      const auto* a = reinterpret_cast<const __m256i*>(r0 + 2 * (x + 8 * k));
+      const auto* b = reinterpret_cast<const __m256i*>(r1 + 2 * (x + 8 * k));
+      const __m256i rows = _mm256_add_epi16(_mm256_min_epu16(_mm256_loadu_si256(a), top),
+                                            _mm256_min_epu16(_mm256_loadu_si256(b), top));
+      const __m256 sums = _mm256_cvtepi32_ps(_mm256_madd_epi16(rows, ones));
+      s[k] = _mm256_cvtps_epi32(_mm256_mul_ps(sums, vs));
+    }
+    // The packs work within 128-bit halves: put the 4-byte groups back in order.
+    const __m256i bytes =
+        _mm256_packus_epi16(_mm256_packs_epi32(s[0], s[1]), _mm256_packs_epi32(s[2], s[3]));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + x),
+                        _mm256_permutevar8x32_epi32(bytes, order));
+  }
+  return x;
+}
+
+}  // namespace
+#endif
+
+void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray, bool allow_avx2) {
+#if defined(__x86_64__)
+  static const bool has_avx2 = __builtin_cpu_supports("avx2") != 0;
+  const bool avx2 = allow_avx2 && has_avx2;
+#else
+  (void)allow_avx2;
+#endif
   const int w = gray.cols, h = gray.rows;
   const int full = image.depth() == CV_16U ? (1 << bit_depth) - 1 : 255;
   // In float, one rounding (to nearest even, as cvRound): the vector and scalar paths agree.
@@ -144,6 +193,9 @@ void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray) {
 #if CV_SIMD128
       const cv::v_float32x4 vs = cv::v_setall_f32(scale);
       if (bit_depth <= 14) {
+#if defined(__x86_64__)
+        if (avx2) x = binRowAvx2(r0, r1, out, w, static_cast<std::uint16_t>(full), scale);
+#endif
         // Two rows' sum still fits a signed 16-bit lane, and the multiply-add of neighbouring
         // lanes by one gives the 2 x 2 sums in 32 bits: the same sums as below, fewer steps.
         const cv::v_int16x8 ones = cv::v_setall_s16(1);
@@ -285,6 +337,13 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
     for (int k0 = 0; k0 < lattice_end; k0 += 16) {
       const int x0 = kBorder + 2 * k0;
       std::uint32_t lanes = 0xFFFFu;
+#if defined(__x86_64__) && CV_SIMD128
+      if (has_avx2_ && k0 + 32 <= lattice_end) {
+        latticeBlock32(y, x0);
+        k0 += 16;
+        continue;
+      }
+#endif
 #if CV_SIMD128
       if (k0 + 16 <= lattice_end) {
         latticeBlock(y, x0);
@@ -458,44 +517,144 @@ void FeatureExtractor::latticeBlock(int y, int x0) {
 }
 #endif
 
-void FeatureExtractor::boxSums(const cv::Mat& gray) {
-  // The 5x5 sums around every pixel the descriptors reach (2 .. size - 3), exact in 16 bits
-  // (25 x 255 < 65536): the sum of 5 rows per column, then of 5 columns. By hand rather than
-  // cv::boxFilter, which builds a filter engine on the heap on every call.
+#if defined(__x86_64__) && CV_SIMD128
+namespace {
+
+// Unsigned byte comparisons as all-ones lanes (AVX2 compares signed bytes only).
+__attribute__((target("avx2"))) inline __m256i greaterU8(__m256i a, __m256i b) {
+  return _mm256_xor_si256(_mm256_cmpeq_epi8(_mm256_subs_epu8(a, b), _mm256_setzero_si256()),
+                          _mm256_set1_epi8(-1));
+}
+__attribute__((target("avx2"))) inline __m256i notLessU8(__m256i a, __m256i b) {
+  return _mm256_cmpeq_epi8(_mm256_max_epu8(a, b), a);
+}
+__attribute__((target("avx2"))) inline std::uint32_t laneMask(__m256i m) {
+  return static_cast<std::uint32_t>(_mm256_movemask_epi8(m));
+}
+
+}  // namespace
+
+// latticeBlock on 32 lattice points, step for step the same integer operations on twice the
+// lanes: the same corners and scores, in the same order.
+__attribute__((target("avx2"))) void FeatureExtractor::latticeBlock32(int y, int x0) {
+  const int i0 = x0 / 2;
+  const std::uint8_t* planes[2] = {even_cols_.ptr<std::uint8_t>(y) + i0,
+                                   odd_cols_.ptr<std::uint8_t>(y) + i0};
+  __m256i v[16];
+  for (std::size_t k = 0; k < 16; ++k)
+    v[k] = _mm256_loadu_si256(
+        reinterpret_cast<const __m256i*>(planes[ring_plane_[k]] + ring_half_[k]));
+  const __m256i c = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(planes[0]));
+  const __m256i tv = _mm256_set1_epi8(static_cast<char>(params_.fast_threshold));
+  const __m256i hi = _mm256_adds_epu8(c, tv), lo = _mm256_subs_epu8(c, tv);
+  __m256i rb[16], rd[16];
+  for (std::size_t i = 0; i < 16; ++i) {
+    rb[i] = greaterU8(v[i], hi);
+    rd[i] = greaterU8(lo, v[i]);
+  }
+  const __m256i bright =
+      _mm256_and_si256(_mm256_or_si256(rb[0], rb[8]), _mm256_or_si256(rb[4], rb[12]));
+  const __m256i dark =
+      _mm256_and_si256(_mm256_or_si256(rd[0], rd[8]), _mm256_or_si256(rd[4], rd[12]));
+  std::uint32_t lanes = laneMask(_mm256_or_si256(bright, dark));
+  if (lanes == 0) return;
+  __m256i pb[8], pd[8];
+  for (std::size_t i = 0; i < 8; ++i) {
+    pb[i] = _mm256_and_si256(rb[2 * i], rb[(2 * i + 2) & 15]);
+    pd[i] = _mm256_and_si256(rd[2 * i], rd[(2 * i + 2) & 15]);
+  }
+  __m256i any = _mm256_setzero_si256();
+  for (std::size_t i = 0; i < 8; ++i)
+    any = _mm256_or_si256(any, _mm256_or_si256(_mm256_and_si256(pb[i], pb[(i + 2) & 7]),
+                                               _mm256_and_si256(pd[i], pd[(i + 2) & 7])));
+  lanes &= laneMask(any);
+  if (lanes == 0) return;
+  const __m256i one = _mm256_set1_epi8(1);
+  __m256i run_b = _mm256_setzero_si256(), run_d = run_b, max_b = run_b, max_d = run_b;
+  for (std::size_t i = 0; i < 24; ++i) {
+    run_b = _mm256_and_si256(_mm256_adds_epu8(run_b, one), rb[i & 15]);
+    run_d = _mm256_and_si256(_mm256_adds_epu8(run_d, one), rd[i & 15]);
+    max_b = _mm256_max_epu8(max_b, run_b);
+    max_d = _mm256_max_epu8(max_d, run_d);
+  }
+  const __m256i nine = _mm256_set1_epi8(9);
+  const __m256i is_bright = notLessU8(max_b, nine);
+  lanes &= laneMask(_mm256_or_si256(is_bright, notLessU8(max_d, nine)));
+  if (lanes == 0) return;
+  __m256i sb0 = _mm256_setzero_si256(), sb1 = sb0, sd0 = sb0, sd1 = sb0;
+  for (std::size_t i = 0; i < 16; ++i) {
+    const __m256i db = _mm256_subs_epu8(v[i], hi), dd = _mm256_subs_epu8(lo, v[i]);
+    sb0 = _mm256_add_epi16(sb0, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(db)));
+    sb1 = _mm256_add_epi16(sb1, _mm256_cvtepu8_epi16(_mm256_extracti128_si256(db, 1)));
+    sd0 = _mm256_add_epi16(sd0, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(dd)));
+    sd1 = _mm256_add_epi16(sd1, _mm256_cvtepu8_epi16(_mm256_extracti128_si256(dd, 1)));
+  }
+  alignas(32) std::array<std::uint16_t, 32> sb{}, sd{};
+  _mm256_store_si256(reinterpret_cast<__m256i*>(sb.data()), sb0);
+  _mm256_store_si256(reinterpret_cast<__m256i*>(sb.data() + 16), sb1);
+  _mm256_store_si256(reinterpret_cast<__m256i*>(sd.data()), sd0);
+  _mm256_store_si256(reinterpret_cast<__m256i*>(sd.data() + 16), sd1);
+  const std::uint32_t bright_lanes = laneMask(is_bright);
+  for (; lanes != 0; lanes &= lanes - 1) {
+    const int lane = __builtin_ctz(lanes);
+    const int x = x0 + 2 * lane;
+    const auto l = static_cast<std::size_t>(lane);
+    const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[l] : sd[l], 1);
+    corners_.push_back({x, y, score});
+    score_.at<int>(y, x) = score;
+  }
+}
+#endif
+
+namespace {
+
+// The 5x5 sums around every pixel the descriptors reach (2 .. size - 3), exact in 16 bits
+// (25 x 255 < 65536): per column a running sum of 5 rows (the new row in, the oldest out), then
+// the sum of 5 columns. Plain loops the compiler puts on vector lanes, once for the baseline and
+// once for AVX2: integer sums, the same either way.
+[[gnu::always_inline]] inline void boxSumsOf(const cv::Mat& gray, std::uint16_t* col,
+                                             cv::Mat& boxes) {
   const int w = gray.cols, h = gray.rows;
-  std::uint16_t* col = column_sums_.data();
+  auto row = [&gray](int y) { return gray.ptr<std::uint8_t>(y); };
   for (int y = 2; y < h - 2; ++y) {
-    const std::uint8_t* r[5];
-    for (int k = 0; k < 5; ++k) r[k] = gray.ptr<std::uint8_t>(y - 2 + k);
-    int x = 0;
-#if CV_SIMD128
-    for (; x + 16 <= w; x += 16) {
-      cv::v_uint16x8 lo = cv::v_setzero_u16(), hi = cv::v_setzero_u16();
-      for (const std::uint8_t* row : r) {
-        cv::v_uint16x8 a, b;
-        cv::v_expand(cv::v_load(row + x), a, b);
-        lo = lo + a;
-        hi = hi + b;
-      }
-      cv::v_store(col + x, lo);
-      cv::v_store(col + x + 8, hi);
+    if (y == 2) {
+      const std::uint8_t *r0 = row(0), *r1 = row(1), *r2 = row(2), *r3 = row(3), *r4 = row(4);
+      for (int x = 0; x < w; ++x)
+        col[x] = static_cast<std::uint16_t>(r0[x] + r1[x] + r2[x] + r3[x] + r4[x]);
+    } else {
+      const std::uint8_t* in = row(y + 2);
+      const std::uint8_t* out = row(y - 3);
+      for (int x = 0; x < w; ++x) col[x] = static_cast<std::uint16_t>(col[x] + in[x] - out[x]);
     }
-#endif
-    for (; x < w; ++x)
-      col[x] = static_cast<std::uint16_t>(r[0][x] + r[1][x] + r[2][x] + r[3][x] + r[4][x]);
-    std::uint16_t* out = boxes_.ptr<std::uint16_t>(y);
-    x = 2;
-#if CV_SIMD128
-    for (; x + 8 + 2 <= w; x += 8) {
-      const std::uint16_t* c = col + x - 2;
-      cv::v_store(out + x, cv::v_load(c) + cv::v_load(c + 1) + cv::v_load(c + 2) +
-                               cv::v_load(c + 3) + cv::v_load(c + 4));
-    }
-#endif
-    for (; x < w - 2; ++x)
-      out[x] =
+    std::uint16_t* sums = boxes.ptr<std::uint16_t>(y);
+    for (int x = 2; x < w - 2; ++x)
+      sums[x] =
           static_cast<std::uint16_t>(col[x - 2] + col[x - 1] + col[x] + col[x + 1] + col[x + 2]);
   }
+}
+
+#if defined(__x86_64__)
+__attribute__((target("avx2"))) void boxSumsAvx2(const cv::Mat& gray, std::uint16_t* col,
+                                                 cv::Mat& boxes) {
+  boxSumsOf(gray, col, boxes);
+}
+#endif
+
+void boxSumsBaseline(const cv::Mat& gray, std::uint16_t* col, cv::Mat& boxes) {
+  boxSumsOf(gray, col, boxes);
+}
+
+}  // namespace
+
+void FeatureExtractor::boxSums(const cv::Mat& gray) {
+  // By hand rather than cv::boxFilter, which builds a filter engine on the heap on every call.
+#if defined(__x86_64__)
+  if (has_avx2_) {
+    boxSumsAvx2(gray, column_sums_.data(), boxes_);
+    return;
+  }
+#endif
+  boxSumsBaseline(gray, column_sums_.data(), boxes_);
 }
 
 void FeatureExtractor::describe(const Feature& f, Descriptor& d) const {

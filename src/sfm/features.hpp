@@ -71,8 +71,10 @@ inline Eigen::Vector2d unbinnedPixel(const Eigen::Vector2d& binned, int factor) 
 // The 8-bit image of the mean over factor x factor pixels of `image` (CV_8UC1 or CV_16UC1 of
 // bit_depth bits; a value above that counts as full scale), rounded to nearest; gray must be
 // CV_8UC1 of the binned size. One pass over the frame, and no allocation: the loop calls it on
-// every frame.
-void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray);
+// every frame. allow_avx2 false: not the AVX2 path even where the processor has it (tests compare
+// the two; they give the same image).
+void binToGray(const cv::Mat& image, int factor, int bit_depth, cv::Mat& gray,
+               bool allow_avx2 = true);
 
 class FeatureExtractor {
  public:
@@ -86,6 +88,10 @@ class FeatureExtractor {
   const CameraModel& camera() const { return camera_; }
   // Pixel -> undistorted normalised coordinates (with the camera's distortion).
   Eigen::Vector2d normalise(double x, double y) const;
+  // The corner test on 32 lattice points at a time where the processor has AVX2 (same corners
+  // as the 16-point path); tests turn it off to compare the two.
+  bool usesAvx2() const { return has_avx2_; }
+  void disableAvx2() { has_avx2_ = false; }
 
   static constexpr int kBorder = 18;  // descriptor patch (15) + box (2) + 1
   static_assert(4 * kBorder == kMinSfmImagePx);
@@ -108,6 +114,8 @@ class FeatureExtractor {
   // The vector tests on the 16 lattice points from column x0 of row y: their corners into
   // corners_ and score_.
   void latticeBlock(int y, int x0);
+  void latticeBlock32(int y, int x0);  // the same with AVX2, where the processor has it
+  bool has_avx2_ = false;              // checked at create(): the build targets baseline x86-64
   // Per bit, the offsets of its two boxes in the box image.
   std::array<std::array<int, 2>, 256> box_offsets_{};
   cv::Mat boxes_;  // CV_16U, the 5x5 sum around each pixel

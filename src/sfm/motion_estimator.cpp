@@ -425,7 +425,8 @@ void MotionEstimator::chooseFirstPass(const FeatureSet& kf, const FeatureSet& cu
 bool MotionEstimator::refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, const Feature& start,
                              Eigen::Vector2d& end_px) const {
   constexpr int kSide = 2 * kPatch + 1;
-  float tv[kSide * kSide], gx[kSide * kSide], gy[kSide * kSide];
+  constexpr int kArea = kSide * kSide;
+  float tv[kArea], gx[kArea], gy[kArea];
   double h00 = 0, h01 = 0, h11 = 0, mean_t = 0;
   int idx = 0;
   for (int dy = -kPatch; dy <= kPatch; ++dy) {
@@ -443,12 +444,19 @@ bool MotionEstimator::refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, co
       mean_t += tv[idx];
     }
   }
-  mean_t /= kSide * kSide;
+  mean_t /= kArea;
   const double det = h00 * h11 - h01 * h01;
   const double tr = h00 + h11;
   // Both eigenvalues well above zero: a corner, not an edge (the smaller > 5 % of the trace).
   const double lambda_min = 0.5 * tr - std::sqrt(std::max(0.0, 0.25 * tr * tr - det));
   if (!(lambda_min > 0.05 * tr) || tr < 1.0) return false;
+  // What the iterations use, once: the same values (and roundings) as computed in them.
+  double t0[kArea], gxd[kArea], gyd[kArea];
+  for (int q = 0; q < kArea; ++q) {
+    t0[q] = tv[q] - mean_t;
+    gxd[q] = gx[q];
+    gyd[q] = gy[q];
+  }
   const Eigen::Vector2d p0 = end_px;
   Eigen::Vector2d p = p0;
   const double lo = kPatch + 1, hi_x = cur_gray.cols - kPatch - 2,
@@ -458,24 +466,24 @@ bool MotionEstimator::refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, co
     const int ix = static_cast<int>(std::floor(p.x())), iy = static_cast<int>(std::floor(p.y()));
     const float ax = static_cast<float>(p.x() - ix), ay = static_cast<float>(p.y() - iy);
     const float w00 = (1 - ax) * (1 - ay), w01 = ax * (1 - ay), w10 = (1 - ax) * ay, w11 = ax * ay;
-    float iv[kSide * kSide];
-    double mean_i = 0.0;
-    idx = 0;
-    for (int dy = -kPatch; dy <= kPatch; ++dy) {
-      const std::uint8_t* r0 = cur_gray.ptr<std::uint8_t>(iy + dy);
-      const std::uint8_t* r1 = cur_gray.ptr<std::uint8_t>(iy + dy + 1);
-      for (int dx = -kPatch; dx <= kPatch; ++dx, ++idx) {
-        const int x = ix + dx;
-        iv[idx] = w00 * r0[x] + w01 * r0[x + 1] + w10 * r1[x] + w11 * r1[x + 1];
-        mean_i += iv[idx];
-      }
+    // Interpolation apart from the sums, so that it runs on vector lanes (no reassociation:
+    // each pixel's value is computed as before).
+    float iv[kArea];
+    for (int dy = 0; dy < kSide; ++dy) {
+      const std::uint8_t* r0 = cur_gray.ptr<std::uint8_t>(iy + dy - kPatch) + ix - kPatch;
+      const std::uint8_t* r1 = r0 + cur_gray.step[0];
+      float* out = iv + dy * kSide;
+      for (int dx = 0; dx < kSide; ++dx)
+        out[dx] = w00 * r0[dx] + w01 * r0[dx + 1] + w10 * r1[dx] + w11 * r1[dx + 1];
     }
-    mean_i /= kSide * kSide;
+    double mean_i = 0.0;
+    for (int q = 0; q < kArea; ++q) mean_i += iv[q];
+    mean_i /= kArea;
     double b0 = 0.0, b1 = 0.0;
-    for (int q = 0; q < kSide * kSide; ++q) {
-      const double e = (iv[q] - mean_i) - (tv[q] - mean_t);
-      b0 += gx[q] * e;
-      b1 += gy[q] * e;
+    for (int q = 0; q < kArea; ++q) {
+      const double e = (iv[q] - mean_i) - t0[q];
+      b0 += gxd[q] * e;
+      b1 += gyd[q] * e;
     }
     const double d0 = (h11 * b0 - h01 * b1) / det;
     const double d1 = (h00 * b1 - h01 * b0) / det;

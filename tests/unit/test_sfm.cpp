@@ -183,6 +183,35 @@ TEST(SfmFeatures, FixedBudgetSpreadOverTheGridInTotalOrder) {
   EXPECT_GT(set16.size(), 900u);
 }
 
+// Where the processor has AVX2 the corner test runs on 32 lattice points at a time and the box
+// sums on wider lanes: the same features, scores, order and descriptors as the baseline path.
+TEST(SfmFeatures, Avx2PathGivesTheSameFeaturesAsTheBaseline) {
+  Config c = defaultConfig();
+  c.sfm.max_features = 64 * 250;  // nearly every corner: a single one lost would show
+  auto fast = FeatureExtractor::create(c.track.model, c.sfm);
+  auto base = FeatureExtractor::create(c.track.model, c.sfm);
+  ASSERT_TRUE(fast && base);
+  if (!fast->usesAvx2()) GTEST_SKIP() << "this processor has no AVX2: only the baseline path runs";
+  base->disableAvx2();
+  for (const std::uint64_t seed : {7u, 11u}) {
+    const cv::Mat img = texture(1280, 1024, seed);
+    cv::Mat gray_a, gray_b;
+    FeatureSet a, b;
+    a.reserve(static_cast<std::size_t>(c.sfm.max_features));
+    b.reserve(static_cast<std::size_t>(c.sfm.max_features));
+    fast->extract(img, gray_a, a);
+    base->extract(img, gray_b, b);
+    ASSERT_GT(a.size(), 3000u);
+    ASSERT_EQ(a.size(), b.size());
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      ASSERT_EQ(a.points[i].x, b.points[i].x) << i;
+      ASSERT_EQ(a.points[i].y, b.points[i].y) << i;
+      ASSERT_EQ(a.points[i].score, b.points[i].score) << i;
+      ASSERT_EQ(a.descriptors[i], b.descriptors[i]) << i;
+    }
+  }
+}
+
 // The descriptor distance without POPCNT (the baseline build) counts as the instruction does
 // (the candidate search uses the instruction where the processor has it).
 TEST(SfmFeatures, BitCountWithoutPopcntIsExact) {
@@ -199,7 +228,8 @@ TEST(SfmFeatures, BitCountWithoutPopcntIsExact) {
 }
 
 // sfm.binning: each output pixel is the rounded mean of its factor x factor pixels, on the
-// vector path (16-bit, factor 2) and its scalar tail alike, for 16-bit and 8-bit frames.
+// vector paths (16-bit, factor 2; AVX2 where the processor has it, 32 outputs at a time) and
+// the scalar tail alike, for 16-bit and 8-bit frames.
 TEST(SfmFeatures, BinnedImageIsTheRoundedMeanOfEachBlock) {
   cv::Mat image16(64, 2 * 77, CV_16UC1), image8(64, 2 * 77, CV_8UC1);
   std::uint64_t state = 12345;  // a fixed sequence: every value and rounding case, no seed drift
@@ -225,6 +255,9 @@ TEST(SfmFeatures, BinnedImageIsTheRoundedMeanOfEachBlock) {
     const int full = (1 << k.bits) - 1;
     cv::Mat gray(k.image->rows / k.factor, k.image->cols / k.factor, CV_8UC1);
     binToGray(*k.image, k.factor, k.bits, gray);
+    cv::Mat baseline(gray.size(), CV_8UC1);  // without AVX2 where the processor has it
+    binToGray(*k.image, k.factor, k.bits, baseline, false);
+    ASSERT_EQ(cv::norm(gray, baseline, cv::NORM_INF), 0.0);
     int exact = 0, ties = 0;
     for (int y = 0; y < gray.rows; ++y)
       for (int x = 0; x < gray.cols; ++x) {
