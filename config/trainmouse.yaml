@@ -182,9 +182,10 @@ sfm:
                            # the plane and bends the yaw toward their side
   fuse_heading: false      # true: the SfM's yaw since its keyframe updates the fusion's heading
                            # (gated; degraded bits 2/3 when missing or rejected). Off by default:
-                           # fused, the SfM still makes the yaw rate worse than the rails'
-                           # curvature alone (bench_sfm). The SfM runs and fills the CSV's sfm_*
-                           # columns either way
+                           # fused, the SfM adds nothing to the rails' curvature on bench_sfm's
+                           # curve (yaw rate 0.0140 against 0.0139 deg/s) and moves the heading
+                           # after 1 km (-0.065 against -0.010 deg). The SfM runs and fills the
+                           # CSV's sfm_* columns either way
 
 # The AprilTag detector on the tag camera's frames (src/tags).
 tags:

@@ -227,7 +227,8 @@ std::string replayCsvHeader() {
          "mouse_s_m,mouse_v_mps,mouse_valid,a_mps2,cov_sv,s_lower_m,s_upper_m,v_lower_mps,"
          "v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,"
          "var_yaw_rate,sfm_status,sfm_keyframe,sfm_features,sfm_kept,sfm_rejected,sfm_yaw_rad,"
-         "sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px";
+         "sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px,"
+         "curvature_rate_1pm2";
 }
 
 std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
@@ -260,6 +261,7 @@ std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
       fmt::format(",{},{},{},{},{},{},{},{},{},{},{}", csvField(m.status), m.keyframe, m.features,
                   m.kept, m.rejected, value(m.yaw_rad), value(m.var_yaw), value(m.yaw_rate_rps),
                   value(m.pitch_rate_rps), value(m.roll_rate_rps), value(m.rms_px));
+  row += fmt::format(",{}", formatNumber(e.pose.curvature_rate_1pm2));
   return row;
 }
 

@@ -20,6 +20,7 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
@@ -446,40 +447,60 @@ void featureTiming(const Config& config, int repetitions) {
   if (auto r = sim::applyOverrides(*scenario, o, config.track.rate_hz); !r) return;
   auto sim = sim::TrackSimulation::create(config, *scenario, sim::TrackSimulationOptions{});
   const CameraModel image_model = sfm::binnedCamera(config.track.model, config.sfm.binning);
-  auto fx = sfm::FeatureExtractor::create(image_model, config.sfm);
-  if (!sim || !fx) return;
+  // The product's path (AVX2 where the processor has it) against the baseline x86-64 path,
+  // alternating frame by frame: the same features, so only the time may differ.
+  auto fast = sfm::FeatureExtractor::create(image_model, config.sfm);
+  auto base = sfm::FeatureExtractor::create(image_model, config.sfm);
+  if (!sim || !fast || !base) return;
+  const bool avx2 = fast->usesAvx2();
+  base->disableAvx2();
   cv::Mat image, gray(image_model.height, image_model.width, CV_8UC1);
   (*sim)->render((*sim)->firstFrame() + 10, image);
   sfm::FeatureSet set;
   set.reserve(static_cast<std::size_t>(config.sfm.max_features));
   cv::setNumThreads(1);
-  std::vector<double> ms;
-  for (int i = 0; i < repetitions; ++i) {
+  struct Path {
+    const char* name;
+    sfm::FeatureExtractor* fx;
+    bool allow_avx2;
+    std::vector<double> ms;
+    std::uint64_t checksum = 0;
+  };
+  std::array<Path, 2> paths{Path{avx2 ? "avx2" : "baseline", &*fast, true, {}},
+                            Path{"baseline", &*base, false, {}}};
+  for (int i = 0; i < 2 * repetitions; ++i) {
+    Path& p = paths[static_cast<std::size_t>(i % 2)];
     const double c0 = threadCpuMs();
     if (config.sfm.binning > 1) {
-      sfm::binToGray(image, config.sfm.binning, config.track.model.bit_depth, gray);
-      fx->extract(gray, gray, set);
+      sfm::binToGray(image, config.sfm.binning, config.track.model.bit_depth, gray, p.allow_avx2);
+      p.fx->extract(gray, gray, set);
     } else {
-      fx->extract(image, gray, set);
+      p.fx->extract(image, gray, set);
     }
-    ms.push_back(threadCpuMs() - c0);
-  }
-  std::uint64_t h = 1469598103934665603ull;  // FNV-1a over positions, scores, descriptors
-  auto mix = [&h](std::uint64_t v) {
-    for (int b = 0; b < 8; ++b) {
-      h ^= (v >> (8 * b)) & 0xffu;
-      h *= 1099511628211ull;
+    p.ms.push_back(threadCpuMs() - c0);
+    std::uint64_t h = 1469598103934665603ull;  // FNV-1a over positions, scores, descriptors
+    auto mix = [&h](std::uint64_t v) {
+      for (int b = 0; b < 8; ++b) {
+        h ^= (v >> (8 * b)) & 0xffu;
+        h *= 1099511628211ull;
+      }
+    };
+    for (std::size_t k = 0; k < set.size(); ++k) {
+      mix(static_cast<std::uint64_t>(set.points[k].x));
+      mix(static_cast<std::uint64_t>(set.points[k].y));
+      mix(static_cast<std::uint64_t>(set.points[k].score));
+      for (const std::uint64_t w : set.descriptors[k]) mix(w);
     }
-  };
-  for (std::size_t i = 0; i < set.size(); ++i) {
-    mix(static_cast<std::uint64_t>(set.points[i].x));
-    mix(static_cast<std::uint64_t>(set.points[i].y));
-    mix(static_cast<std::uint64_t>(set.points[i].score));
-    for (const std::uint64_t w : set.descriptors[i]) mix(w);
+    p.checksum = h;
   }
-  fmt::print("features {}x{}: {} features, median {:.3f} ms cpu, min {:.3f} ms, checksum {:016x}\n",
-             config.track.model.width, config.track.model.height, set.size(), median(ms),
-             *std::min_element(ms.begin(), ms.end()), h);
+  fmt::print("features {}x{} (binning {}): {} features\n", config.track.model.width,
+             config.track.model.height, config.sfm.binning, set.size());
+  fmt::print("path        median_ms     min_ms   checksum\n");
+  for (const Path& p : paths)
+    fmt::print("{:<10} {:10.3f} {:10.3f}   {:016x}\n", p.name, median(p.ms),
+               *std::min_element(p.ms.begin(), p.ms.end()), p.checksum);
+  fmt::print("ratio of medians {:.3f}; checksums {}\n", median(paths[0].ms) / median(paths[1].ms),
+             paths[0].checksum == paths[1].checksum ? "equal" : "DIFFER");
 }
 
 }  // namespace
