@@ -5,6 +5,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 
@@ -468,20 +469,20 @@ bool MotionEstimator::refine(const cv::Mat& kf_gray, const cv::Mat& cur_gray, co
     const float w00 = (1 - ax) * (1 - ay), w01 = ax * (1 - ay), w10 = (1 - ax) * ay, w11 = ax * ay;
     // Interpolation apart from the sums, so that it runs on vector lanes (no reassociation:
     // each pixel's value is computed as before).
-    float iv[kArea];
+    std::array<float, kArea> iv{};
+    std::size_t q_out = 0;
     for (int dy = 0; dy < kSide; ++dy) {
       const std::uint8_t* r0 = cur_gray.ptr<std::uint8_t>(iy + dy - kPatch) + ix - kPatch;
       const std::uint8_t* r1 = r0 + cur_gray.step[0];
-      float* out = iv + dy * kSide;
       for (int dx = 0; dx < kSide; ++dx)
-        out[dx] = w00 * r0[dx] + w01 * r0[dx + 1] + w10 * r1[dx] + w11 * r1[dx + 1];
+        iv[q_out++] = w00 * r0[dx] + w01 * r0[dx + 1] + w10 * r1[dx] + w11 * r1[dx + 1];
     }
     double mean_i = 0.0;
-    for (int q = 0; q < kArea; ++q) mean_i += iv[q];
+    for (const float value : iv) mean_i += value;
     mean_i /= kArea;
     double b0 = 0.0, b1 = 0.0;
     for (int q = 0; q < kArea; ++q) {
-      const double e = (iv[q] - mean_i) - t0[q];
+      const double e = (iv[static_cast<std::size_t>(q)] - mean_i) - t0[q];
       b0 += gxd[q] * e;
       b1 += gyd[q] * e;
     }
