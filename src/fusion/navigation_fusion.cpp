@@ -33,7 +33,12 @@ constexpr double kManoeuvreSeconds = 0.1;
 // over 60 m (curvature rate 5.6e-5 1/m^2).
 constexpr double kCurvatureModelError = 1e-5;      // 1/m
 constexpr double kCurvatureRateModelError = 3e-6;  // 1/m^2
-constexpr double kMinSpeedForCurvature = 2.0;      // m/s
+// The fit's error belongs to the stretch of track under the camera (its sleepers and ballast at
+// the rail edges), not to the frame: frames less than this far apart share it, so a slow train
+// or a fast camera would average the same error many times. Measured on the simulator's
+// accel-0-160 and brake-140-0: correlated over 0.3-1 m.
+constexpr double kRailErrorLength = 0.6;       // m
+constexpr double kMinSpeedForCurvature = 2.0;  // m/s
 constexpr int kFixQueue = 32;
 constexpr double kMaxShiftNoiseScale = 25.0;  // a correlator 5x worse than it says: degraded
 // Consecutive accepted shifts before the output is valid: two at the start (speed needs two
@@ -274,7 +279,10 @@ void NavigationFusion::runStep(Step& step, bool first) {
     G << kappa, 0.0, 2.0 * rate * v, kappa;
     Eigen::Matrix2d Pva;
     Pva << filter_.P()(kV, kV), filter_.P()(kV, kA), filter_.P()(kA, kV), filter_.P()(kA, kA);
-    const Eigen::Matrix2d R = J * fit * J.transpose() + G * Pva * G.transpose();
+    const double dt = static_cast<double>(obs.t_ns - step.before.t_ns()) * 1e-9;
+    const double travel = std::abs(v) * dt;
+    const double shared = travel > 0.0 ? std::max(1.0, kRailErrorLength / travel) : 1.0;
+    const Eigen::Matrix2d R = shared * (J * fit * J.transpose()) + G * Pva * G.transpose();
     const UpdateResult r = filter_.update<2>(H, y, R, gate2_, true);
     if (first) ++(r.accepted ? counters_.curvature_accepted : counters_.curvature_rejected);
   }

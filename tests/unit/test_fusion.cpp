@@ -506,6 +506,52 @@ TEST(Fusion, YawRateFollowsATransitionCurveWithoutLag) {
   EXPECT_LT(std::abs(f.filter().x()(kHeading) - heading) * deg, 0.03) << "heading, deg";
 }
 
+// The rails' error belongs to the stretch of track the camera sees, not to the frame: a slow
+// train measures the same error over many frames. Its yaw rate must stay within its sigma, not
+// be made certain by averaging one error over and over.
+TEST(Fusion, SlowTrainDoesNotAverageTheSameRailErrorManyTimes) {
+  constexpr double v = 3.0;  // m/s: 5 cm per frame at 60 Hz
+  constexpr double sigma_kappa = 5e-5, stretch = 0.6;
+  constexpr int frames = 60 * 40;
+  std::vector<Truth> truth;
+  for (int i = 0; i < frames; ++i)
+    truth.push_back(
+        {static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), v * i * kDt, v, 0.0});
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  auto obs = observe(truth, CorrelatorModel{}, rng);
+  NavigationFusion f = makeFusion(testParams());
+  long block = -1;
+  double error = 0.0;
+  int counted = 0, inside3 = 0;
+  double ss = 0.0, sum_sd = 0.0, sum_z2 = 0.0;
+  for (std::size_t i = 0; i < obs.size(); ++i) {
+    const auto b = static_cast<long>(truth[i].s / stretch);
+    if (b != block) {  // a new stretch of track: a new error of the fit
+      block = b;
+      error = sigma_kappa * n01(rng);
+    }
+    obs[i].has_curvature = true;
+    obs[i].curvature_1pm = error + 0.1 * sigma_kappa * n01(rng);
+    obs[i].curvature_var = sigma_kappa * sigma_kappa;
+    obs[i].curvature_rate_1pm2 = 0.0;
+    obs[i].curvature_rate_var = 1e-12;
+    const FusedEstimate e = f.process(obs[i]);
+    if (!e.valid || truth[i].s < 10.0) continue;
+    const double sd = std::sqrt(e.var_yaw_rate);
+    ++counted;
+    inside3 += std::abs(e.yaw_rate_rps) <= 3.0 * sd;
+    sum_z2 += e.yaw_rate_rps * e.yaw_rate_rps / (sd * sd);
+    ss += e.yaw_rate_rps * e.yaw_rate_rps;
+    sum_sd += sd;
+  }
+  ASSERT_GT(counted, 1500);
+  EXPECT_GE(static_cast<double>(inside3) / counted, 0.97);
+  EXPECT_LT(sum_z2 / counted, 1.5) << "mean squared error / variance (honest: 1)";
+  // Honest, not merely wide: the sigma stays within a factor of the error.
+  EXPECT_LT(sum_sd / counted, 3.0 * std::sqrt(ss / counted));
+}
+
 TEST(Fusion, IdenticalInputsGiveBitIdenticalOutputs) {
   const FusionParams p = testParams();
   const auto fixes = fixesFromTruth(100.0, {0.05, -0.08, 50.0, 0.02});
