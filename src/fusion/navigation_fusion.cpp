@@ -277,8 +277,8 @@ void NavigationFusion::runStep(Step& step, bool first) {
     J << v, 0.0, a, v * v;
     Eigen::Matrix2d G;  // by (v, a)
     G << kappa, 0.0, 2.0 * rate * v, kappa;
-    Eigen::Matrix2d Pva;
-    Pva << filter_.P()(kV, kV), filter_.P()(kV, kA), filter_.P()(kA, kV), filter_.P()(kA, kA);
+    static_assert(kA == kV + 1);
+    const Eigen::Matrix2d Pva = filter_.P().block<2, 2>(kV, kV);
     const double dt = static_cast<double>(obs.t_ns - step.before.t_ns()) * 1e-9;
     const double travel = std::abs(v) * dt;
     const double shared = travel > 0.0 ? std::max(1.0, kRailErrorLength / travel) : 1.0;

@@ -4,6 +4,23 @@
 
 namespace trainmouse::fusion {
 
+namespace {
+
+// The covariance that white jerk of PSD `psd` adds over `dt` to (position, rate, acceleration),
+// integrated exactly: along the track (s, v, a) and in yaw (heading, yaw rate, yaw acceleration).
+Eigen::Matrix3d whiteJerkNoise(double psd, double dt) {
+  const double dt2 = dt * dt, dt3 = dt2 * dt, dt4 = dt3 * dt, dt5 = dt4 * dt;
+  Eigen::Matrix3d Q;
+  Q << psd * dt5 / 20.0, psd * dt4 / 8.0, psd * dt3 / 6.0,  //
+      psd * dt4 / 8.0, psd * dt3 / 3.0, psd * dt2 / 2.0,    //
+      psd * dt3 / 6.0, psd * dt2 / 2.0, psd * dt;
+  return Q;
+}
+static_assert(kV == kS + 1 && kA == kS + 2 && kYawRate == kHeading + 1 &&
+              kYawAccel == kHeading + 2);
+
+}  // namespace
+
 void TrainMotionFilter::reset(std::int64_t t_ns, const StateVector& x, const StateMatrix& P) {
   t_ns_ = t_ns;
   x_ = x;
@@ -26,26 +43,12 @@ void TrainMotionFilter::predict(std::int64_t t_ns, const MotionNoise& noise) {
   // white yaw acceleration into (heading, yaw rate), integrated exactly over dt (so a dropped
   // frame costs the right amount of certainty).
   StateMatrix Q = StateMatrix::Zero();
-  const double dt2 = dt * dt, dt3 = dt2 * dt, dt4 = dt3 * dt, dt5 = dt4 * dt;
-  const double qj = noise.jerk_psd;
-  Q(kS, kS) = qj * dt5 / 20.0;
-  Q(kS, kV) = Q(kV, kS) = qj * dt4 / 8.0;
-  Q(kS, kA) = Q(kA, kS) = qj * dt3 / 6.0;
-  Q(kV, kV) = qj * dt3 / 3.0;
-  Q(kV, kA) = Q(kA, kV) = qj * dt2 / 2.0;
-  Q(kA, kA) = qj * dt;
+  Q.block<3, 3>(kS, kS) = whiteJerkNoise(noise.jerk_psd, dt);
   const double qy = noise.yaw_accel_psd;
-  Q(kHeading, kHeading) = qy * dt3 / 3.0;
-  Q(kHeading, kYawRate) = Q(kYawRate, kHeading) = qy * dt2 / 2.0;
+  Q(kHeading, kHeading) = qy * dt * dt * dt / 3.0;
+  Q(kHeading, kYawRate) = Q(kYawRate, kHeading) = qy * dt * dt / 2.0;
   Q(kYawRate, kYawRate) = qy * dt;
-  const double qyj = noise.yaw_jerk_psd;
-  Q(kHeading, kHeading) += qyj * dt5 / 20.0;
-  Q(kHeading, kYawRate) += qyj * dt4 / 8.0;
-  Q(kYawRate, kHeading) += qyj * dt4 / 8.0;
-  Q(kHeading, kYawAccel) = Q(kYawAccel, kHeading) = qyj * dt3 / 6.0;
-  Q(kYawRate, kYawRate) += qyj * dt3 / 3.0;
-  Q(kYawRate, kYawAccel) = Q(kYawAccel, kYawRate) = qyj * dt2 / 2.0;
-  Q(kYawAccel, kYawAccel) = qyj * dt;
+  Q.block<3, 3>(kHeading, kHeading) += whiteJerkNoise(noise.yaw_jerk_psd, dt);
   P_ = F * P_ * F.transpose() + Q;
   P_ = 0.5 * (P_ + P_.transpose()).eval();
 }
@@ -85,16 +88,7 @@ template UpdateResult TrainMotionFilter::update<2>(const MeasurementMatrix<2>&,
                                                    bool);
 
 void TrainMotionFilter::addManoeuvre(double jerk_psd, double seconds) {
-  const double T = seconds, T2 = T * T, T3 = T2 * T, T4 = T3 * T, T5 = T4 * T;
-  P_(kS, kS) += jerk_psd * T5 / 20.0;
-  P_(kS, kV) += jerk_psd * T4 / 8.0;
-  P_(kV, kS) += jerk_psd * T4 / 8.0;
-  P_(kS, kA) += jerk_psd * T3 / 6.0;
-  P_(kA, kS) += jerk_psd * T3 / 6.0;
-  P_(kV, kV) += jerk_psd * T3 / 3.0;
-  P_(kV, kA) += jerk_psd * T2 / 2.0;
-  P_(kA, kV) += jerk_psd * T2 / 2.0;
-  P_(kA, kA) += jerk_psd * T;
+  P_.block<3, 3>(kS, kS) += whiteJerkNoise(jerk_psd, seconds);
 }
 
 void TrainMotionFilter::cloneKeyframe(double bias_var) {

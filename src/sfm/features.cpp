@@ -434,6 +434,18 @@ void FeatureExtractor::detect(const cv::Mat& gray) {
 }
 
 #if CV_SIMD128
+void FeatureExtractor::addLatticeCorners(int y, int x0, std::uint32_t lanes,
+                                         std::uint32_t bright_lanes, const std::uint16_t* sb,
+                                         const std::uint16_t* sd) {
+  for (; lanes != 0; lanes &= lanes - 1) {
+    const int lane = __builtin_ctz(lanes);
+    const int x = x0 + 2 * lane;
+    const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[lane] : sd[lane], 1);
+    corners_.push_back({x, y, score});
+    score_.at<int>(y, x) = score;
+  }
+}
+
 void FeatureExtractor::latticeBlock(int y, int x0) {
   const int i0 = x0 / 2;
   const std::uint8_t* planes[2] = {even_cols_.ptr<std::uint8_t>(y) + i0,
@@ -505,15 +517,8 @@ void FeatureExtractor::latticeBlock(int y, int x0) {
   cv::v_store(sb.data() + 8, sb1);
   cv::v_store(sd.data(), sd0);
   cv::v_store(sd.data() + 8, sd1);
-  const auto bright_lanes = static_cast<std::uint32_t>(cv::v_signmask(is_bright));
-  for (; lanes != 0; lanes &= lanes - 1) {
-    const int lane = __builtin_ctz(lanes);
-    const int x = x0 + 2 * lane;
-    const auto l = static_cast<std::size_t>(lane);
-    const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[l] : sd[l], 1);
-    corners_.push_back({x, y, score});
-    score_.at<int>(y, x) = score;
-  }
+  addLatticeCorners(y, x0, lanes, static_cast<std::uint32_t>(cv::v_signmask(is_bright)), sb.data(),
+                    sd.data());
 }
 #endif
 
@@ -594,15 +599,7 @@ __attribute__((target("avx2"))) void FeatureExtractor::latticeBlock32(int y, int
   _mm256_store_si256(reinterpret_cast<__m256i*>(sb.data() + 16), sb1);
   _mm256_store_si256(reinterpret_cast<__m256i*>(sd.data()), sd0);
   _mm256_store_si256(reinterpret_cast<__m256i*>(sd.data() + 16), sd1);
-  const std::uint32_t bright_lanes = laneMask(is_bright);
-  for (; lanes != 0; lanes &= lanes - 1) {
-    const int lane = __builtin_ctz(lanes);
-    const int x = x0 + 2 * lane;
-    const auto l = static_cast<std::size_t>(lane);
-    const int score = std::max<int>((bright_lanes >> lane) & 1u ? sb[l] : sd[l], 1);
-    corners_.push_back({x, y, score});
-    score_.at<int>(y, x) = score;
-  }
+  addLatticeCorners(y, x0, lanes, laneMask(is_bright), sb.data(), sd.data());
 }
 #endif
 

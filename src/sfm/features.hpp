@@ -115,7 +115,11 @@ class FeatureExtractor {
   // corners_ and score_.
   void latticeBlock(int y, int x0);
   void latticeBlock32(int y, int x0);  // the same with AVX2, where the processor has it
-  bool has_avx2_ = false;              // checked at create(): the build targets baseline x86-64
+  // The lattice points in `lanes` (bit i: column x0 + 2 i) as corners, each with the score of
+  // its kind (bright where bright_lanes has its bit).
+  void addLatticeCorners(int y, int x0, std::uint32_t lanes, std::uint32_t bright_lanes,
+                         const std::uint16_t* sb, const std::uint16_t* sd);
+  bool has_avx2_ = false;  // checked at create(): the build targets baseline x86-64
   // Per bit, the offsets of its two boxes in the box image.
   std::array<std::array<int, 2>, 256> box_offsets_{};
   cv::Mat boxes_;  // CV_16U, the 5x5 sum around each pixel

@@ -49,6 +49,15 @@ std::vector<Truth> whiteJerkTruth(std::mt19937_64& rng, int frames, double v0, d
   return out;
 }
 
+// At one speed throughout, from s = 0.
+std::vector<Truth> constantSpeedTruth(int frames, double v) {
+  std::vector<Truth> out;
+  for (int i = 0; i < frames; ++i)
+    out.push_back(
+        {static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), v * i * kDt, v, 0.0});
+  return out;
+}
+
 // Accelerate, cruise, brake to a stop, stand, start again: jerk-limited, as a driver does.
 std::vector<Truth> timetableTruth(int frames) {
   std::vector<Truth> out;
@@ -461,10 +470,7 @@ TEST(Fusion, YawRateFollowsATransitionCurveWithoutLag) {
     return s > entry && s < entry + transition ? 1.0 / (radius * transition) : 0.0;
   };
   const int frames = static_cast<int>((entry + transition + 80.0) / v / kDt);
-  std::vector<Truth> truth;
-  for (int i = 0; i < frames; ++i)
-    truth.push_back(
-        {static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), v * i * kDt, v, 0.0});
+  const std::vector<Truth> truth = constantSpeedTruth(frames, v);
   std::mt19937_64 rng(21);
   std::normal_distribution<double> n01(0.0, 1.0);
   auto obs = observe(truth, CorrelatorModel{}, rng);
@@ -513,10 +519,7 @@ TEST(Fusion, SlowTrainDoesNotAverageTheSameRailErrorManyTimes) {
   constexpr double v = 3.0;  // m/s: 5 cm per frame at 60 Hz
   constexpr double sigma_kappa = 5e-5, stretch = 0.6;
   constexpr int frames = 60 * 40;
-  std::vector<Truth> truth;
-  for (int i = 0; i < frames; ++i)
-    truth.push_back(
-        {static_cast<std::int64_t>(1'000'000'000LL + i * 16'666'667LL), v * i * kDt, v, 0.0});
+  const std::vector<Truth> truth = constantSpeedTruth(frames, v);
   std::mt19937_64 rng(5);
   std::normal_distribution<double> n01(0.0, 1.0);
   auto obs = observe(truth, CorrelatorModel{}, rng);
