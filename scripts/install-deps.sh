@@ -6,9 +6,11 @@ set -euo pipefail
 packages=(
   # toolchain
   build-essential cmake ninja-build pkg-config git clang-format clang-tidy cppcheck
-  # quality gates: clang-19 (its libstdc++ <expected> support; clang 14 has none) for
-  # clang-tidy and the libFuzzer targets, gcovr for coverage
-  clang-19 clang-tidy-19 libclang-rt-19-dev gcovr
+  # quality gates: clang-19 (its libstdc++ <expected> support; clang 14 has none) for the
+  # libFuzzer targets; clang-tidy-22 (Debian 12's security updates), which, unlike 19, does not
+  # match its checks inside system headers: a third of the time, and newer checks; clang-22
+  # preprocesses for its result cache (scripts/lint_tidy.py); gcovr for coverage; ccache
+  clang-19 libclang-rt-19-dev clang-22 clang-tidy-22 gcovr ccache
   # product libraries
   libopencv-dev libeigen3-dev libapriltag-dev libgpiod-dev gpiod libspdlog-dev libfmt-dev
   libyaml-cpp-dev libcli11-dev libsystemd-dev libpng-dev zlib1g-dev libboost-dev

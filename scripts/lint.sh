@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Static analysis of the product's code (src/ and drivers/), zero findings allowed:
-#   clang-tidy-19 with the checked-in .clang-tidy (needs build/release/compile_commands.json),
+#   clang-tidy-22 with the checked-in .clang-tidy (needs build/release/compile_commands.json),
 #   cppcheck with the categories below; suppressions are inline, each with its reason.
 #   scripts/lint.sh [--cppcheck-only] [BUILD_DIR]   default build/release (scripts/test.sh
 #                                                   configures it)
 # CI runs both (scripts/test.sh --with-lint); --cppcheck-only is the quick look (22 s against
-# clang-tidy's ~20 CPU minutes).
+# clang-tidy's ~3.5 CPU minutes when every file is checked).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tidy=1
@@ -29,14 +29,12 @@ cppcheck --std=c++20 --language=c++ -I src -I drivers \
 echo "cppcheck: no findings"
 
 [ "$tidy" = 1 ] || exit 0
-echo "== clang-tidy-19 (.clang-tidy) over src/ drivers/"
-# gcc-only warning options in the compile database are unknown to clang: not findings. clang's
-# -Wconversion also means -Wsign-conversion, which gcc's (the compiler gate) does not.
-run-clang-tidy-19 -quiet -p "$build" -j "$jobs" -extra-arg=-Wno-unknown-warning-option \
-  -extra-arg=-Wno-sign-conversion \
-  "$PWD/(src|drivers)/.*\.cpp$" > "$build/clang-tidy.log" 2>&1 || {
-  grep -E "(warning|error):" "$build/clang-tidy.log" | sort -u | head -100
-  echo "clang-tidy: findings above (full log: $build/clang-tidy.log)" >&2
-  exit 1
-}
+echo "== clang-tidy-22 (.clang-tidy) over src/ drivers/"
+# Each file with its compile command, in parallel; a file clean
+# before and unchanged since (itself, every header it includes, flags, checks, clang-tidy) is
+# not checked again: scripts/lint_tidy.py, cache in ~/.cache/trainmouse-lint
+# (TRAINMOUSE_LINT_CACHE=0 checks every file).
+cache_arg=()
+[ "${TRAINMOUSE_LINT_CACHE:-1}" = 1 ] || cache_arg=(--no-cache)
+/usr/bin/python3 scripts/lint_tidy.py "$build" --jobs "$jobs" "${cache_arg[@]}"
 echo "clang-tidy: no findings"

@@ -447,7 +447,7 @@ int runDaemon(Config config, const RunOptions& o) {
   std::atomic<bool> loop_realtime_ok{true};
   std::optional<pipeline::NavigationLoop> loop;
   loop.emplace(*step, track, outputs, lo);
-  if (tag_camera) {
+  if (tag_camera && tag_worker) {
     tag_camera->start();
     tag_worker->start();
   }

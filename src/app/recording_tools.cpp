@@ -198,8 +198,10 @@ int sequenceToRecording(const Config& config, const ConvertOptions& o) {
   });
   std::vector<std::uint8_t> packed;
   std::size_t counts[2] = {0, 0};
+  // Tags items exist only when the sequence has the tags camera (above).
+  const CameraModel* tags_model = info.tags ? &*info.tags : nullptr;
   for (const Item& it : items) {
-    const CameraModel& model = it.cam == SequenceCamera::Track ? info.track : *info.tags;
+    const CameraModel& model = it.cam == SequenceCamera::Track ? info.track : *tags_model;
     const CameraConfig& cc = it.cam == SequenceCamera::Track ? config.track : config.tags;
     const FrameEntry& e = reader->frames(it.cam)[it.index];
     auto image = reader->readFrame(it.cam, it.index);

@@ -6,11 +6,14 @@
 #include <sys/stat.h>
 
 #include <algorithm>
+#include <charconv>
 #include <cstdlib>
+#include <cstring>
 #include <map>
 #include <mutex>
 #include <optional>
 #include <span>
+#include <system_error>
 
 #include "core/text.hpp"
 
@@ -119,8 +122,15 @@ bool stderrIsTheJournal() {
   // NOLINTNEXTLINE(concurrency-mt-unsafe): read at start-up, before any thread exists
   const char* js = std::getenv("JOURNAL_STREAM");
   if (!js) return false;
+  // "dev:ino", both decimal, nothing else (from_chars reports what sscanf would not).
+  const char* const end = js + std::strlen(js);
+  const char* const colon = std::find(js, end, ':');
+  if (colon == end) return false;
   unsigned long long dev = 0, ino = 0;
-  if (std::sscanf(js, "%llu:%llu", &dev, &ino) != 2) return false;
+  const auto [dev_end, dev_error] = std::from_chars(js, colon, dev);
+  if (dev_error != std::errc{} || dev_end != colon) return false;
+  const auto [ino_end, ino_error] = std::from_chars(colon + 1, end, ino);
+  if (ino_error != std::errc{} || ino_end != end) return false;
   struct stat st {};
   if (fstat(2, &st) != 0) return false;
   return static_cast<unsigned long long>(st.st_dev) == dev &&

@@ -493,13 +493,16 @@ const std::vector<FrameEntry>& SequenceReader::frames(SequenceCamera cam) const 
 
 Expected<cv::Mat> SequenceReader::readFrame(SequenceCamera cam, std::size_t index) const {
   const char* name = cameraName(cam);
-  if (cam == SequenceCamera::Tags && !info_.tags)
-    return fail(fmt::format("{}: sequence has no tags camera", display(dir_)));
+  const CameraModel* camera_model = &info_.track;
+  if (cam == SequenceCamera::Tags) {
+    if (!info_.tags) return fail(fmt::format("{}: sequence has no tags camera", display(dir_)));
+    camera_model = &*info_.tags;
+  }
+  const CameraModel& model = *camera_model;
   const auto& list = frames(cam);
   if (index >= list.size())
     return fail(fmt::format("{}: frame index {} out of range ({} frames)",
                             display(dir_ / name / "frames.csv"), index, list.size()));
-  const CameraModel& model = cam == SequenceCamera::Track ? info_.track : *info_.tags;
   const fs::path path = dir_ / name / list[index].file;
   const std::string file = display(path);
 
@@ -668,9 +671,12 @@ Expected<void> SequenceWriter::writeFrame(SequenceCamera cam, const FrameEntry& 
   Files& fl = *files_;
   const char* name = cameraName(cam);
   if (fl.closed) return fail(fmt::format("{}: writer is closed", display(fl.dir)));
-  if (cam == SequenceCamera::Tags && !fl.info.tags)
-    return fail(fmt::format("{}: sequence has no tags camera", display(fl.dir)));
-  const CameraModel& model = cam == SequenceCamera::Track ? fl.info.track : *fl.info.tags;
+  const CameraModel* camera_model = &fl.info.track;
+  if (cam == SequenceCamera::Tags) {
+    if (!fl.info.tags) return fail(fmt::format("{}: sequence has no tags camera", display(fl.dir)));
+    camera_model = &*fl.info.tags;
+  }
+  const CameraModel& model = *camera_model;
   std::optional<FrameEntry>& last = cam == SequenceCamera::Track ? fl.last_track : fl.last_tags;
   std::FILE* csv = cam == SequenceCamera::Track ? fl.track_csv : fl.tags_csv;
   const fs::path csv_path = fl.dir / name / "frames.csv";

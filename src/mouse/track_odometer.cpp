@@ -60,8 +60,7 @@ TrackOdometer::TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator,
     : rectifier_(std::move(rectifier)),
       correlator_(std::move(correlator)),
       pose_estimator_(std::move(pose)),
-      params_(config.mouse),
-      rate_hz_(config.track.rate_hz) {
+      params_(config.mouse) {
   top_.create(rectifier_.geometry().rows, rectifier_.geometry().cols, CV_32FC1);
 }
 

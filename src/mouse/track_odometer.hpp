@@ -79,7 +79,6 @@ class TrackOdometer {
   KeyframeCorrelator correlator_;
   TrackPoseEstimator pose_estimator_;
   MouseParams params_;
-  double rate_hz_ = 60.0;
   cv::Mat top_;
   OdometryCounters counters_;
   // Motion state.

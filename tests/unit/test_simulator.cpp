@@ -344,7 +344,7 @@ TEST_F(SimulatorOutput, ValidateAcceptsWhatSimulateWrites) {
   auto reader = SequenceReader::open(root_ / "seq");
   ASSERT_TRUE(reader);
   EXPECT_EQ(reader->info().track.bit_depth, 10);
-  EXPECT_EQ(reader->groundTruth()->extra_columns, sim::kGroundTruthExtraColumns);
+  EXPECT_EQ(reader->groundTruth()->extra_columns, sim::groundTruthExtraColumns());
   auto frame = reader->readFrame(SequenceCamera::Track, 0);
   ASSERT_TRUE(frame);
   double lo = 0.0, hi = 0.0;

@@ -25,9 +25,16 @@ constexpr std::uint32_t kPfncMono16 = 0x01100007u;
 constexpr std::uint32_t kPfncMono10p = 0x010a0046u;
 constexpr std::uint32_t kPfncMono12p = 0x010c0047u;
 
-const double kDefaultRateHz = CameraConfig{}.rate_hz;
-const double kDefaultExposureUs = CameraConfig{}.exposure_us;
-const double kDefaultGainDb = CameraConfig{}.gain_db;
+// The config's defaults: a value left at its default leaves the camera's own setting alone.
+double defaultRateHz() {
+  return CameraConfig{}.rate_hz;
+}
+double defaultExposureUs() {
+  return CameraConfig{}.exposure_us;
+}
+double defaultGainDb() {
+  return CameraConfig{}.gain_db;
+}
 
 std::uint32_t pfncCode(PixelFormat f) {
   switch (f) {
@@ -348,7 +355,7 @@ Expected<void> AravisCamera::configureFrameRate() {
     return {};
   }
   if (!available) {
-    if (config_.rate_hz != kDefaultRateHz)
+    if (config_.rate_hz != defaultRateHz())
       return fail(failure(fmt::format(
           "camera has no frame rate control (AcquisitionFrameRate): cannot set rate_hz {}",
           config_.rate_hz)));
@@ -409,7 +416,7 @@ Expected<void> AravisCamera::configureExposureAndGain() {
           "{} ({}): exposure {} us is longer than the frame period at {} Hz; "
           "the camera will run slower",
           role_, name_, got, applied_.frame_rate_hz);
-  } else if (config_.exposure_us != kDefaultExposureUs) {
+  } else if (config_.exposure_us != defaultExposureUs()) {
     return fail(failure(
         fmt::format("camera has no exposure control (ExposureTime): cannot set exposure_us {}",
                     config_.exposure_us)));
@@ -442,7 +449,7 @@ Expected<void> AravisCamera::configureExposureAndGain() {
       return fail(
           failure(fmt::format("camera set Gain {} dB for gain_db {}", got, config_.gain_db)));
     applied_.gain_db = got;
-  } else if (config_.gain_db != kDefaultGainDb) {
+  } else if (config_.gain_db != defaultGainDb()) {
     const bool raw = arv_camera_is_feature_available(camera, "GainRaw", nullptr) != FALSE;
     return fail(
         failure(fmt::format("camera has no Gain in dB{}: cannot set gain_db {}",

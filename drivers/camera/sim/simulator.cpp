@@ -17,6 +17,21 @@ namespace {
 constexpr std::int64_t kStartNs = 1'000'000'000;  // capture clock at frame 0
 }  // namespace
 
+// A function-local static: built on first use, where a failure to allocate can be caught.
+const std::vector<std::string>& groundTruthExtraColumns() {
+  static const std::vector<std::string> columns = {"a_mps2",
+                                                   "bounce_m",
+                                                   "body_pitch_rad",
+                                                   "e_m",
+                                                   "n_m",
+                                                   "light",
+                                                   "pitch_rate_rps",
+                                                   "roll_rate_rps",
+                                                   "occluded_fraction",
+                                                   "structure_fraction"};
+  return columns;
+}
+
 TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
                                  const TrackSimulationOptions& options, const cv::Mat& texture)
     : config_(config),
@@ -207,7 +222,7 @@ Expected<SimulationSummary> simulate(
     tags = std::move(*t);
     info.tags = tags->camera();
   }
-  auto writer = SequenceWriter::create(out, info, kGroundTruthExtraColumns);
+  auto writer = SequenceWriter::create(out, info, groundTruthExtraColumns());
   if (!writer) return std::unexpected(writer.error());
   SimulationSummary summary;
   const auto start = std::chrono::steady_clock::now();

@@ -25,16 +25,7 @@ namespace trainmouse::sim {
 // simulator has no body roll: 0); yaw is yaw_rate_rps. occluded_fraction / structure_fraction:
 // share of the track camera's samples (pixels x supersamples over the exposure) on a passing
 // train / on static structure.
-inline const std::vector<std::string> kGroundTruthExtraColumns = {"a_mps2",
-                                                                  "bounce_m",
-                                                                  "body_pitch_rad",
-                                                                  "e_m",
-                                                                  "n_m",
-                                                                  "light",
-                                                                  "pitch_rate_rps",
-                                                                  "roll_rate_rps",
-                                                                  "occluded_fraction",
-                                                                  "structure_fraction"};
+const std::vector<std::string>& groundTruthExtraColumns();
 
 struct TrackSimulationOptions {
   std::uint64_t seed = 1;

@@ -3,6 +3,7 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 
 #include "camera/sim/random.hpp"
 
@@ -223,7 +224,11 @@ std::vector<StructurePatch> buildStructure(const StructureLayout& layout,
   const double first =
       layout.first_pole_s +
       std::ceil((s_min - layout.first_pole_s) / layout.pole_spacing_m) * layout.pole_spacing_m;
-  for (double s = first; s + kPoleWidth < s_max; s += layout.pole_spacing_m) {
+  // Integer counters (not an accumulated chainage): the same positions for integral spacings,
+  // and no drift for others.
+  for (std::int64_t pole = 0;; ++pole) {
+    const double s = first + static_cast<double>(pole) * layout.pole_spacing_m;
+    if (!(s + kPoleWidth < s_max)) break;
     for (const double d : offset) {
       const double out_d = d + std::copysign(kPoleWidth, d);
       add(StructureKind::PoleFront, d, s, 0.0, d, 0,
@@ -235,7 +240,10 @@ std::vector<StructurePatch> buildStructure(const StructureLayout& layout,
   }
   // Sections: 0 noise wall right, slope left; 1 buildings; 2 open; 3 slope right, wall left.
   constexpr double kSegment = 10.0;  // chords along the curve
-  for (double a = fastFloor(s_min / kSection) * kSection; a < s_max; a += kSection) {
+  const double first_section = fastFloor(s_min / kSection) * kSection;
+  for (std::int64_t section = 0;; ++section) {
+    const double a = first_section + static_cast<double>(section) * kSection;
+    if (!(a < s_max)) break;
     const auto pattern = ((static_cast<std::int64_t>(fastFloor(a / kSection)) % 4) + 4) % 4;
     for (const double d : offset) {
       const bool left = d > 0.0;
@@ -245,7 +253,9 @@ std::vector<StructurePatch> buildStructure(const StructureLayout& layout,
       if (wall || cut) {
         const double start = a + 10.0, end = std::min(a + kSection - 10.0, s_max);
         const std::uint64_t wall_key = patchKey(key, StructureKind::NoiseWall, d, start);
-        for (double s = start; s + kSegment <= end + 1e-9; s += kSegment) {
+        for (std::int64_t segment = 0;; ++segment) {
+          const double s = start + static_cast<double>(segment) * kSegment;
+          if (!(s + kSegment <= end + 1e-9)) break;
           const double s1 = s + kSegment;
           if (wall) {
             const double w = d + 0.6 * sign;

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 
 #include "camera/sim/random.hpp"
@@ -75,8 +76,10 @@ Expected<std::unique_ptr<TagCameraSimulation>> TagCameraSimulation::create(
   // Poles up to the farthest chainage the train reaches, plus the camera's view beyond it.
   const Scenario& sc = sim->motion_.scenario();
   double s_max = 0.0;
-  for (double t = 0.0; t <= sc.duration_s + 1.0; t += 0.25)
-    s_max = std::max(s_max, std::abs(motionAt(sc, t).s_m));
+  // Every 0.25 s: the sample times are exact in binary, as an integer count times the step.
+  const auto samples = static_cast<std::int64_t>(std::floor((sc.duration_s + 1.0) / 0.25));
+  for (std::int64_t i = 0; i <= samples; ++i)
+    s_max = std::max(s_max, std::abs(motionAt(sc, 0.25 * static_cast<double>(i)).s_m));
   auto map = placeTags(options.placement, sim->motion_.alignment(), s_max + kViewAhead);
   if (!map) return std::unexpected(map.error());
   sim->map_ = std::move(*map);

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 
 #include "camera/sim/random.hpp"
 
@@ -13,8 +14,10 @@ constexpr double kTwoPi = 6.283185307179586;
 double maxChainage(const Scenario& sc) {
   // Far enough ahead for the whole view at the end, and behind the start for the first frame.
   double s_max = 0.0;
-  for (double t = 0.0; t <= sc.duration_s + 1.0; t += 0.25)
-    s_max = std::max(s_max, std::abs(motionAt(sc, t).s_m));
+  // Every 0.25 s: the sample times are exact in binary, as an integer count times the step.
+  const auto samples = static_cast<std::int64_t>(std::floor((sc.duration_s + 1.0) / 0.25));
+  for (std::int64_t i = 0; i <= samples; ++i)
+    s_max = std::max(s_max, std::abs(motionAt(sc, 0.25 * static_cast<double>(i)).s_m));
   return s_max + 400.0;
 }
 }  // namespace
