@@ -9,6 +9,10 @@
 #   scripts/test.sh --with-lint   also cppcheck and clang-tidy over src/ and drivers/
 #                                 (scripts/lint.sh), zero findings
 #   scripts/test.sh --with-fuzz   also every libFuzzer target for a bounded time (scripts/fuzz.sh)
+# At its end (pass or fail) it prints a table of every stage's wall time, and the tests that
+# took more than TRAINMOUSE_TEST_BUDGET_S (default 60) seconds; the table is also written to
+# build/stage-times.txt. ccache is used when installed (install-deps installs it; its cache in
+# ~/.cache/ccache speeds up the next run, and nothing needs it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -28,14 +32,44 @@ for arg in "$@"; do
   esac
 done
 
+# shellcheck source=scripts/lib/stage_clock.sh
+. scripts/lib/stage_clock.sh
+trap 'stage_report $?' EXIT
+
 jobs=$(nproc)
-stage() { echo "== $1 ($(date -u +%H:%M:%S), $SECONDS s into the run)"; }
+# ctest with its output kept for the slow-test list: ctest_logged NAME ctest-args...
+ctest_logged() {
+  local name=$1
+  shift
+  mkdir -p build/ctest-logs
+  stage_ctest_log "build/ctest-logs/$name.log"
+  ctest "$@" 2>&1 | tee "build/ctest-logs/$name.log"
+}
+
+stage "install-deps (scripts/install-deps.sh)"
 scripts/install-deps.sh
+if [ -z "${CMAKE_CXX_COMPILER_LAUNCHER:-}" ] && command -v ccache >/dev/null; then
+  # A build directory configured before keeps its own launcher; CCACHE_BASEDIR makes hits
+  # independent of where the clone is.
+  export CMAKE_CXX_COMPILER_LAUNCHER=ccache
+  export CCACHE_BASEDIR=$PWD
+  ccache --zero-stats >/dev/null 2>&1 || true
+fi
+
+if [ "$vm" = 1 ]; then
+  # Downloading and building the VM's kernel modules is mostly network and one core: beside the
+  # release build. Cached (~/.cache/trainmouse-vm): then it takes a second.
+  mkdir -p build
+  stage_background "integration VM image (scripts/vm/prepare.sh)" build/vm-prepare.log -- \
+    scripts/vm/prepare.sh
+fi
+
 stage "release build (warnings are errors)"
 cmake --preset release >/dev/null
 cmake --build --preset release -j "$jobs"
+
 stage "release tests"
-ctest --preset release -j "$jobs"
+ctest_logged release --preset release -j "$jobs"
 
 if [ "$lint" = 1 ]; then
   stage "static analysis (scripts/lint.sh: cppcheck, clang-tidy)"
@@ -43,11 +77,12 @@ if [ "$lint" = 1 ]; then
 fi
 
 if [ "$fuzz" = 1 ]; then
-  stage "fuzzing"
+  stage "fuzzing (scripts/fuzz.sh: build, every target ${TRAINMOUSE_FUZZ_SECONDS:-30} s)"
   scripts/fuzz.sh "${TRAINMOUSE_FUZZ_SECONDS:-30}"
 fi
 
 if [ "$vm" = 1 ]; then
+  stage_wait "integration VM image (scripts/vm/prepare.sh)"
   # The drivers against real kernel devices (SocketCAN on vcan, libgpiod on gpio-sim, V4L2 on
   # v4l2loopback) and the daemon end to end, in a qemu VM. Fails, never skips, without qemu.
   stage "integration VM (scripts/vm/run.sh; --no-vm leaves it out)"
@@ -55,28 +90,30 @@ if [ "$vm" = 1 ]; then
 fi
 
 if [ "$asan" = 1 ]; then
-  stage "unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
+  stage "AddressSanitizer + UndefinedBehaviorSanitizer build"
   cmake --preset asan >/dev/null
   cmake --build --preset asan -j "$jobs"
+  stage "unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
-  ctest --preset asan -j "$jobs" -L unit -E '^NavigationLoop\.'
+  ctest_logged asan --preset asan -j "$jobs" -L unit -E '^NavigationLoop\.'
   # The live loop's tests keep the camera's pace; under the sanitizers a test beside them on the
   # other core makes the loop miss frames, so they run one at a time.
-  ctest --preset asan -j 1 -L unit -R '^NavigationLoop\.'
+  ctest_logged asan-loop --preset asan -j 1 -L unit -R '^NavigationLoop\.'
   unset ASAN_OPTIONS UBSAN_OPTIONS
 fi
 
 if [ "$tsan" = 1 ]; then
   # The threads: the simulator's render threads, the replay's prefetch thread, the SPSC rings
   # and frame channel (Concurrency* stress tests), and the daemon's camera, tag and loop threads.
-  stage "multi-threaded tests under ThreadSanitizer"
+  stage "ThreadSanitizer build"
   cmake --preset tsan >/dev/null
   cmake --build --preset tsan -j "$jobs" --target test_simulator test_ring test_pipeline trainmouse
+  stage "multi-threaded tests under ThreadSanitizer"
   export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$PWD/tests/tsan.supp"
-  ctest --preset tsan -j "$jobs" -R '^(Simulator|Concurrency|NavigationLoop.OutputsAreBitIdentical)'
+  ctest_logged tsan --preset tsan -j "$jobs" -R '^(Simulator|Concurrency|NavigationLoop.OutputsAreBitIdentical)'
   tsan_seq=$(mktemp -d)
-  trap 'rm -rf "$tsan_seq"' EXIT
+  trap 'rm -rf "$tsan_seq"; stage_report $?' EXIT
   build/release/src/app/trainmouse simulate --scenario cruise-80 --frames 12 --quiet \
     --out "$tsan_seq/seq" >/dev/null
   build/tsan/src/app/trainmouse replay "$tsan_seq/seq" --output "$tsan_seq/replay.csv" \
@@ -101,4 +138,8 @@ if [ "$tsan" = 1 ]; then
   cmp "$tsan_seq/tags-replay.csv" "$tsan_seq/tags-run.csv"
   echo "trainmouse run with the tag camera and tag thread: no ThreadSanitizer report"
 fi
-stage "all stages passed"
+stage_end
+if [ -n "${CMAKE_CXX_COMPILER_LAUNCHER:-}" ]; then
+  ccache --show-stats 2>/dev/null | grep -E "Hits|Misses|Cache size" | sed 's/^/ccache: /' || true
+fi
+echo "== all stages passed"

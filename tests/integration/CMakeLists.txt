@@ -13,12 +13,23 @@ add_test(NAME sequence_geometry_check
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/sequence_geometry_check.sh $<TARGET_FILE:trainmouse>
           ${PROJECT_SOURCE_DIR})
 set_tests_properties(sequence_geometry_check PROPERTIES LABELS integration TIMEOUT 600
-  SKIP_RETURN_CODE 77)
+  SKIP_RETURN_CODE 77 COST 500)
+
+# The short sequences the command-line tests replay, rendered once per run (reused while the
+# binary is the same) into the build tree and shared: the fixture `sequences`. COST makes ctest
+# start it first, and its users next, beside the many short unit tests.
+set(TRAINMOUSE_TEST_SEQUENCES ${CMAKE_BINARY_DIR}/test-sequences)
+add_test(NAME render_sequences
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/render_sequences.sh $<TARGET_FILE:trainmouse>
+          ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
+set_tests_properties(render_sequences PROPERTIES LABELS integration TIMEOUT 600
+  FIXTURES_SETUP sequences COST 1000)
 
 add_test(NAME cli_replay
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_replay.sh $<TARGET_FILE:trainmouse>
-          ${PROJECT_SOURCE_DIR})
-set_tests_properties(cli_replay PROPERTIES LABELS integration TIMEOUT 900)
+          ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
+set_tests_properties(cli_replay PROPERTIES LABELS integration TIMEOUT 300
+  FIXTURES_REQUIRED sequences COST 900)
 
 # systemd/: the unit (systemd-analyze verify, security --offline exposure <= 2.5), sysusers and
 # tmpfiles snippets applied to a scratch root. Skipped without systemd-analyze 250+.
@@ -50,18 +61,20 @@ endif()
 # `trainmouse run`: byte-identical to replay at --rate 0; sd_notify, SIGTERM, SIGHUP.
 add_test(NAME daemon_run
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/daemon_run.py $<TARGET_FILE:trainmouse>
-          ${PROJECT_SOURCE_DIR})
-set_tests_properties(daemon_run PROPERTIES LABELS integration TIMEOUT 300)
+          ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
+set_tests_properties(daemon_run PROPERTIES LABELS integration TIMEOUT 300
+  FIXTURES_REQUIRED sequences COST 800)
 
 # Tag fixes end to end: simulate --tags, replay, run == replay, detect-tags, a broken tag map.
 add_test(NAME cli_tags
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/cli_tags.py $<TARGET_FILE:trainmouse>
           ${PROJECT_SOURCE_DIR})
-set_tests_properties(cli_tags PROPERTIES LABELS integration TIMEOUT 300)
+set_tests_properties(cli_tags PROPERTIES LABELS integration TIMEOUT 300 COST 500)
 
 # The bench rig: run --record, replay of recordings (same CAN bytes), convert both ways, a cut
 # recording, report (PNG size).
 add_test(NAME cli_recording
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/cli_recording.py $<TARGET_FILE:trainmouse>
-          ${PROJECT_SOURCE_DIR})
-set_tests_properties(cli_recording PROPERTIES LABELS integration TIMEOUT 300)
+          ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
+set_tests_properties(cli_recording PROPERTIES LABELS integration TIMEOUT 300
+  FIXTURES_REQUIRED sequences COST 800)

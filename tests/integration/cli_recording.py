@@ -12,7 +12,8 @@
 5. A recording cut short (power loss) still replays its complete frames; convert says where it
    ends and exits 1; bad inputs exit 2 naming the file.
 6. `report` writes a 1600x1200 PNG (skipped, saying so, without matplotlib).
-Usage: cli_recording.py TRAINMOUSE SOURCE_DIR
+Usage: cli_recording.py TRAINMOUSE SOURCE_DIR SEQUENCES_DIR (the fixture `sequences`:
+render_sequences.sh; its cruise-80, 90 frames, is read, never changed)
 """
 import os
 import struct
@@ -20,7 +21,7 @@ import subprocess
 import sys
 import tempfile
 
-trainmouse, source = sys.argv[1], sys.argv[2]
+trainmouse, source, sequences = sys.argv[1], sys.argv[2], sys.argv[3]
 config = os.path.join(source, "tests/integration/small-camera.yaml")
 failures = []
 
@@ -65,9 +66,8 @@ def masked(ident, data):
 
 
 with tempfile.TemporaryDirectory() as tmp:
-    seq, rec = f"{tmp}/seq", f"{tmp}/rec"
-    r = tm("simulate", "--scenario", "cruise-80", "--frames", "90", "--quiet", "--out", seq)
-    check(r.returncode == 0, "simulate 90 frames")
+    seq, rec = f"{sequences}/cruise-80", f"{tmp}/rec"
+    check(os.path.isfile(f"{seq}/track/frames.csv"), "the fixture's cruise-80 sequence is there")
 
     # 1.
     r = tm("run", "--replay", seq, "--rate", "0", "-o", f"{tmp}/live.csv", "--record", rec)

@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
-# replay: short rendered cuts of three scenarios go through the odometer and the fusion with a
+# replay: short rendered cuts of three scenarios (the fixture `sequences`, render_sequences.sh,
+# with the small camera) go through the odometer and the fusion with a
 # small final distance error and mostly valid frames; the CAN frames it logs, decoded by canmatrix
 # from config/trainmouse.dbc, say what the CSV says; CSV and CAN log are byte-identical run to
 # run and for any --threads; position fixes make the chainage absolute and an outlier fix is
 # rejected; a calibration mismatch, a missing sequence, a bad fixes file, a broken frame and a
 # full disk are clear errors with the documented exit codes.
 set -euo pipefail
-bin=$1; src=$2
+bin=$1; src=$2; seqs=$3
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
-cfg=$src/config/trainmouse.yaml
+cfg=$src/tests/integration/small-camera.yaml
 
 run() {  # run LOG -- command...: keeps stdout+stderr in LOG, shows it on failure
   local log=$1; shift 2
@@ -62,44 +63,44 @@ check_can() {  # check_can CSV LOG
   tail -n 1 "$tmp/can.txt"
 }
 
-for cut in cruise-80:0:1.5 accel-0-160:20:2 curve-r800:8:1.5; do
-  IFS=: read -r scenario start duration <<<"$cut"
-  seq=$tmp/$scenario
-  run "$tmp/sim.log" -- "$bin" -c "$cfg" simulate --scenario "$scenario" --start "$start" \
-    --duration "$duration" --out "$seq" -q
-  run "$tmp/replay.log" -- "$bin" -c "$cfg" replay "$seq" --output "$seq.csv" --can-log "$seq.log"
-  echo "== $scenario ($start s + $duration s)"
+for scenario in cruise-80 accel-0-160 curve-r800; do
+  seq=$seqs/$scenario
+  [ -f "$seq/sequence.yaml" ] || { echo "FAIL: no rendered sequence $seq (fixture sequences)"; exit 1; }
+  out=$tmp/$scenario
+  run "$tmp/replay.log" -- "$bin" -c "$cfg" replay "$seq" --output "$out.csv" --can-log "$out.log"
+  echo "== $scenario ($(($(wc -l <"$seq/track/frames.csv") - 1)) frames)"
   grep -E "valid frames|final distance error|speed error|NEES|bounds contain" "$tmp/replay.log"
   # Every valid frame's bounds hold the truth (the fusion's promise to the onboard unit).
   grep -q "bounds contain the truth: s 100.00 %, v 100.00 %" "$tmp/replay.log" ||
     { echo "FAIL: bounds do not contain the truth in every frame"; exit 1; }
-  check_can "$seq.csv" "$seq.log"
-  [ "$(head -n 1 "$seq.csv")" = "$header" ] || { echo "FAIL: CSV header"; head -n 1 "$seq.csv"; exit 1; }
-  rows=$(($(wc -l <"$seq.csv") - 1)); frames=$(($(wc -l <"$seq/track/frames.csv") - 1))
+  check_can "$out.csv" "$out.log"
+  [ "$(head -n 1 "$out.csv")" = "$header" ] || { echo "FAIL: CSV header"; head -n 1 "$out.csv"; exit 1; }
+  rows=$(($(wc -l <"$out.csv") - 1)); frames=$(($(wc -l <"$seq/track/frames.csv") - 1))
   [ "$rows" = "$frames" ] || { echo "FAIL: $rows CSV rows for $frames frames"; exit 1; }
   # Heading and yaw rate are estimated now (from the rails' curvature): numbers, not nan.
-  awk -F, 'NR > 1 && ($4 == "nan" || $5 == "nan" || $8 == "nan") { exit 1 }' "$seq.csv" ||
+  awk -F, 'NR > 1 && ($4 == "nan" || $5 == "nan" || $8 == "nan") { exit 1 }' "$out.csv" ||
     { echo "FAIL: heading_rad / yaw_rate_rps / var_heading is nan"; exit 1; }
   # stderr is not a terminal here: no progress line.
   if grep -q $'\r' "$tmp/replay.log"; then echo "FAIL: progress line without a terminal"; exit 1; fi
-  check_accuracy "$seq" "$seq.csv"
+  check_accuracy "$seq" "$out.csv"
 done
 
 # Determinism: the same run twice, and with a prefetch thread, give the same bytes.
-seq=$tmp/cruise-80
+seq=$seqs/cruise-80
+out=$tmp/cruise-80
 run "$tmp/replay.log" -- "$bin" -c "$cfg" replay "$seq" --output "$tmp/again.csv" --threads 1 -q \
   --can-log "$tmp/again.log"
 run "$tmp/replay.log" -- "$bin" -c "$cfg" replay "$seq" --output "$tmp/threads2.csv" --threads 2 -q \
   --can-log "$tmp/threads2.log"
-cmp "$seq.csv" "$tmp/again.csv" || { echo "FAIL: two runs differ"; exit 1; }
-cmp "$seq.csv" "$tmp/threads2.csv" || { echo "FAIL: --threads 2 differs from --threads 1"; exit 1; }
-cmp "$seq.log" "$tmp/again.log" || { echo "FAIL: two CAN logs differ"; exit 1; }
-cmp "$seq.log" "$tmp/threads2.log" || { echo "FAIL: CAN log with --threads 2 differs"; exit 1; }
+cmp "$out.csv" "$tmp/again.csv" || { echo "FAIL: two runs differ"; exit 1; }
+cmp "$out.csv" "$tmp/threads2.csv" || { echo "FAIL: --threads 2 differs from --threads 1"; exit 1; }
+cmp "$out.log" "$tmp/again.log" || { echo "FAIL: two CAN logs differ"; exit 1; }
+cmp "$out.log" "$tmp/threads2.log" || { echo "FAIL: CAN log with --threads 2 differs"; exit 1; }
 
 # Position fixes (surveyed references) from the truth at frames 20, 60, 100 of the accel-0-160
 # cut (route chainage about 200 m there), each 3 ms after its frame: the chainage becomes
 # absolute, near the truth and inside its bounds.
-fseq=$tmp/accel-0-160
+fseq=$seqs/accel-0-160
 fixes() {  # fixes OUT ERROR_AT_60
   awk -F, -v err="$2" 'NR == 1 { print "t_ns,s_m,sigma_m,tag_id"; next }
     NR == 22 || NR == 62 || NR == 102 {
@@ -143,8 +144,8 @@ expect_fail 2 "cannot create the CAN log" -- "$bin" -c "$cfg" replay "$seq" --ou
 # A calibration that is not the recording's: exit 2, every mismatching field named.
 cp -r "$seq" "$tmp/bad"
 cp "$seq/sequence.yaml" "$tmp/sequence.yaml.orig"
-sed -i -e '0,/K: \[1400,/s//K: [1410,/' -e '0,/height_m: 2.6$/s//height_m: 2.5/' "$tmp/bad/sequence.yaml"
-grep -q "K: \[1410," "$tmp/bad/sequence.yaml" || { echo "FAIL: test could not edit K"; exit 1; }
+sed -i -e '0,/K: \[700,/s//K: [710,/' -e '0,/height_m: 2.6$/s//height_m: 2.5/' "$tmp/bad/sequence.yaml"
+grep -q "K: \[710," "$tmp/bad/sequence.yaml" || { echo "FAIL: test could not edit K"; exit 1; }
 expect_fail 2 "cameras.track.K" -- "$bin" -c "$cfg" replay "$tmp/bad" --output "$tmp/bad.csv"
 grep -qF "$tmp/bad/sequence.yaml: cameras.track.mount.height_m = 2.5 does not match $cfg cameras.track.mount.height_m = 2.6" \
   "$tmp/err" || { echo "FAIL: height mismatch not reported"; cat "$tmp/err"; exit 1; }
@@ -157,7 +158,7 @@ broken=$(awk -F, 'NR == 12 { print $3 }' "$tmp/bad/track/frames.csv")  # the 11t
 printf 'not a png' >"$tmp/bad/track/$broken"
 expect_fail 1 "track/$broken" -- "$bin" -c "$cfg" replay "$tmp/bad" --output "$tmp/bad.csv"
 [ "$(wc -l <"$tmp/bad.csv")" = 11 ] || { echo "FAIL: want header + 10 rows"; cat "$tmp/bad.csv"; exit 1; }
-head -n 11 "$seq.csv" | cmp - "$tmp/bad.csv" || { echo "FAIL: partial CSV differs"; exit 1; }
+head -n 11 "$out.csv" | cmp - "$tmp/bad.csv" || { echo "FAIL: partial CSV differs"; exit 1; }
 expect_fail 1 "track/$broken" -- "$bin" -c "$cfg" replay "$tmp/bad" --output "$tmp/bad.csv" \
   --threads 2
 

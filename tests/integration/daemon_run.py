@@ -8,7 +8,8 @@
    the loop runs, and STOPPING=1; SIGTERM stops it within a second with exit status 0.
 3. SIGHUP re-reads the config and keeps running; a broken config on SIGHUP is refused, logged,
    and the daemon keeps running on the old one.
-Usage: daemon_run.py TRAINMOUSE SOURCE_DIR
+Usage: daemon_run.py TRAINMOUSE SOURCE_DIR SEQUENCES_DIR (the fixture `sequences`:
+render_sequences.sh; its cruise-80 is read, never changed)
 """
 import os
 import signal
@@ -18,7 +19,7 @@ import sys
 import tempfile
 import time
 
-trainmouse, source = sys.argv[1], sys.argv[2]
+trainmouse, source, sequences = sys.argv[1], sys.argv[2], sys.argv[3]
 config = os.path.join(source, "tests/integration/small-camera.yaml")
 failures = []
 
@@ -30,10 +31,9 @@ def check(cond, what):
 
 
 with tempfile.TemporaryDirectory() as tmp:
-    seq = os.path.join(tmp, "seq")
-    subprocess.run([trainmouse, "-c", config, "--log-level", "warn", "simulate", "--scenario",
-                    "cruise-80", "--frames", "90", "--quiet", "--out", seq], check=True,
-                   stdout=subprocess.DEVNULL)
+    seq = os.path.join(sequences, "cruise-80")
+    if not os.path.isfile(os.path.join(seq, "sequence.yaml")):
+        sys.exit(f"FAIL: no rendered sequence {seq} (fixture sequences)")
     subprocess.run([trainmouse, "-c", config, "--log-level", "warn", "replay", seq, "-o",
                     f"{tmp}/replay.csv", "--can-log", f"{tmp}/replay.log", "--quiet"], check=True,
                    stdout=subprocess.DEVNULL)
