@@ -92,7 +92,8 @@ fi
 if [ "$asan" = 1 ]; then
   stage "AddressSanitizer + UndefinedBehaviorSanitizer build"
   cmake --preset asan >/dev/null
-  cmake --build --preset asan -j "$jobs"
+  # What `ctest -L unit` runs: the unit tests and the fuzz corpora (target unit_tests).
+  cmake --build --preset asan -j "$jobs" --target unit_tests
   stage "unit tests under AddressSanitizer + UndefinedBehaviorSanitizer"
   export ASAN_OPTIONS=detect_leaks=1:abort_on_error=1
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1

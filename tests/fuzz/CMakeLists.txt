@@ -19,6 +19,7 @@ foreach(entry IN LISTS fuzz_targets)
     target_link_options(${name} PRIVATE -fsanitize=fuzzer)
   else()
     add_executable(${name} ${name}.cpp corpus_main.cpp)
+    add_dependencies(unit_tests ${name})
     add_test(NAME fuzz_corpus.${name}
              COMMAND ${name} ${CMAKE_CURRENT_SOURCE_DIR}/corpus/${name})
     set_tests_properties(fuzz_corpus.${name} PROPERTIES LABELS unit)

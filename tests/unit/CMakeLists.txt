@@ -1,8 +1,12 @@
-# One executable per test_*.cpp, registered with CTest through gtest_discover_tests.
+# One executable per test_*.cpp, registered with CTest through gtest_discover_tests. The target
+# unit_tests builds every executable of the tests labelled `unit` (these and the fuzz corpora):
+# the sanitizer stage builds that, not the whole tree.
+add_custom_target(unit_tests)
 file(GLOB unit_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.cpp)
 foreach(src IN LISTS unit_tests)
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
+  add_dependencies(unit_tests ${name})
   target_link_libraries(${name} PRIVATE trainmouse_core trainmouse_mouse trainmouse_sim GTest::gtest_main)
   foreach(lib IN ITEMS trainmouse_sfm trainmouse_fusion trainmouse_output trainmouse_socketcan trainmouse_replay
                    trainmouse_pipeline trainmouse_replay_source trainmouse_gpiod
