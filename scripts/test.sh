@@ -114,7 +114,7 @@ if [ "$tsan" = 1 ]; then
   export TSAN_OPTIONS="halt_on_error=1 second_deadlock_stack=1 suppressions=$PWD/tests/tsan.supp"
   ctest_logged tsan --preset tsan -j "$jobs" -R '^(Simulator|Concurrency|NavigationLoop.OutputsAreBitIdentical)'
   tsan_seq=$(mktemp -d)
-  trap 'rm -rf "$tsan_seq"; stage_report $?' EXIT
+  trap 'rc=$?; rm -rf "$tsan_seq"; stage_report $rc' EXIT
   build/release/src/app/trainmouse simulate --scenario cruise-80 --frames 12 --quiet \
     --out "$tsan_seq/seq" >/dev/null
   build/tsan/src/app/trainmouse replay "$tsan_seq/seq" --output "$tsan_seq/replay.csv" \
