@@ -32,7 +32,14 @@ stage_background() {  # stage_background NAME LOG -- command...
   local name=$1 log=$2
   shift 3
   echo "== $name: started in the background ($SECONDS s into the run; log $log)"
-  "$@" >"$log" 2>&1 &
+  # Its own wall time, written when it ends (not when it is waited for).
+  (
+    t0=$(date +%s)
+    rc=0
+    "$@" || rc=$?
+    echo $(($(date +%s) - t0)) >"$log.seconds"
+    exit "$rc"
+  ) >"$log" 2>&1 &
   stage_bg_pid[$name]=$!
   stage_bg_t0[$name]=$SECONDS
   stage_bg_log[$name]=$log
@@ -41,7 +48,9 @@ stage_background() {  # stage_background NAME LOG -- command...
 stage_wait() {  # stage_wait NAME: waits for it and records its wall time from its start
   local name=$1 rc=0
   wait "${stage_bg_pid[$name]}" || rc=$?
-  stage_rows+=("$name|$((SECONDS - stage_bg_t0[$name]))|background, from ${stage_bg_t0[$name]} s")
+  local own
+  own=$(cat "${stage_bg_log[$name]}.seconds" 2>/dev/null || echo "?")
+  stage_rows+=("$name|$own|background from ${stage_bg_t0[$name]} s, waited for at $SECONDS s")
   unset "stage_bg_pid[$name]"
   if [ "$rc" != 0 ]; then
     cat "${stage_bg_log[$name]}" >&2
