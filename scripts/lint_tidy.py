@@ -26,7 +26,7 @@ CLANG = "clang++-22"
 # GCC-only options in the compile database are unknown to clang: not findings. clang's
 # -Wconversion also means -Wsign-conversion, which GCC's (the compiler gate) does not.
 EXTRA_ARGS = ["-Wno-unknown-warning-option", "-Wno-sign-conversion"]
-FILES = re.compile(r"/(src|drivers)/.*\.cpp$")
+FILES = re.compile(r"^(src|drivers)/.*\.cpp$")  # relative to the source tree
 
 
 def entry_args(entry):
@@ -94,9 +94,8 @@ def main():
         print(f"lint: {db_path}: {e}", file=sys.stderr)
         return 2
     source = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    entries = sorted((e for e in db if FILES.search(e["file"]) and
-                      os.path.abspath(e["file"]).startswith(source + "/")),
-                     key=lambda e: e["file"])
+    entries = sorted((e for e in db if FILES.search(os.path.relpath(
+        os.path.join(e["directory"], e["file"]), source))), key=lambda e: e["file"])
     if not entries:
         print(f"lint: no src/ or drivers/ files in {db_path}", file=sys.stderr)
         return 2
