@@ -1,7 +1,7 @@
 # Stage clock for scripts/test.sh: each stage's wall time, and a table of them at the end of the
 # run (also when a stage fails), so that every CI log shows where the time went.
 #   stage NAME          ends the running stage and starts NAME
-#   stage_background NAME PIDFILE LOG -- cmd...  runs a stage beside the others; its row says so
+#   stage_background NAME LOG -- cmd...  runs a stage beside the others; its row says so
 #   stage_wait NAME     waits for a background stage; fails the run if it failed
 #   stage_report RC     ends the running stage and prints the table (to stdout and
 #                       $stage_table_file)
@@ -45,11 +45,11 @@ stage_background() {  # stage_background NAME LOG -- command...
   stage_bg_log[$name]=$log
 }
 
-stage_wait() {  # stage_wait NAME: waits for it and records its wall time from its start
+stage_wait() {  # stage_wait NAME: waits for it and records its own wall time
   local name=$1 rc=0
   wait "${stage_bg_pid[$name]}" || rc=$?
   local own
-  own=$(cat "${stage_bg_log[$name]}.seconds" 2>/dev/null || echo "?")
+  own=$(cat "${stage_bg_log[$name]}.seconds" 2>/dev/null || echo 0)
   stage_rows+=("$name|$own|background from ${stage_bg_t0[$name]} s, waited for at $SECONDS s")
   unset "stage_bg_pid[$name]"
   if [ "$rc" != 0 ]; then
