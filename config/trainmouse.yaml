@@ -13,6 +13,32 @@
 # 1.668) or narrow (1.000, 1.067) gauge lines. Range 0.5 .. 2.0.
 track_gauge_m: 1.435
 
+# What the track under the correlator's view is made of. The correlator tracks the bed, and on
+# raised track the bed lies below the rail plane that the camera's height refers to: a bed D
+# below the rail heads reads every distance (L + D) / L too long if D is left out (0.2 m of
+# 2.6 m is 7.7 %). docs/error-budget.md gives every term below with its source.
+track:
+  construction: auto       # auto | flush | ballasted | slab. auto: the unit tells raised rails
+                           # (the steel of their foot seen inside the gauge face, the bed beyond)
+                           # from flush ones (street track, level crossings) by itself, and takes
+                           # raised_construction for raised rails. Name the construction where
+                           # a line has only one
+  raised_construction: ballasted  # ballasted | slab: what raised rails stand on under auto (the
+                           # images tell raised from flush, not ballast from slab)
+  bed_depth:               # the surface the correlator tracks, below the rail heads, m, and how
+                           # much it varies between and along lines (1 sigma)
+    flush: {depth_m: 0.0, sigma_m: 0.003}        # paving level with the heads, +-3 mm
+    ballasted: {depth_m: 0.20, sigma_m: 0.025}   # UIC 60 rail 0.172 + pad 0.010 = sleeper top
+                           # 0.182; crib ballast at or up to 5 cm below the sleeper tops
+    slab: {depth_m: 0.17, sigma_m: 0.015}        # slab or sleeper blocks, 0.15 .. 0.20 by system
+  gauge_sigma_m: 0.002     # the line's gauge against track_gauge_m, 1 sigma of its mean over a
+                           # run (EN 13848-5 allows more locally; the mean matters), m (0 .. 0.05)
+  rail_edge_inset_m: 0.0   # the edge the rail fit finds on each head lies this far outward of
+                           # the gauge face (measured 14 mm below the top): the bright top ends
+                           # on the head's rounded corner (UIC 60: r 13 mm), m (-0.03 .. 0.03)
+  rail_edge_bias_sigma_m: 0.008  # its spread, 1 sigma: rounded corners, a bright running band
+                           # narrower than the head, rust or wet heads move the edge seen, m
+
 cameras:
   # The track camera: looks ahead and down at the track bed; the Train Mouse correlator and the
   # SfM module run on its frames. Required. The values are the paper's set-up: a 1280x1024,
@@ -225,11 +251,12 @@ fusion:
                            # an overconfident sigma where a transition curve begins or ends
   yaw_jerk_psd: 1.0e-5     # process noise of the yaw acceleration, (rad/s^3)^2/Hz (> 0): a
                            # transition curve ramps the yaw rate, its ends step the acceleration
-  distance_scale_sigma: 1.0e-4  # relative 1-sigma error of the correlator's distance scale
-                           # (0 .. 0.1): the scale comes from the track gauge seen in the image,
-                           # so the gauge's tolerance on the line (mm / 1435) belongs here.
-                           # 1e-4 fits the simulator's exact gauge (its runs show 0.3e-4 ..
-                           # 1.2e-4); a line with +-3 mm gauge tolerance needs 2e-3
+  distance_scale_sigma: 5.0e-4  # relative 1-sigma scale error of the unit itself (0 .. 0.1):
+                           # lens distortion left after calibration and the sub-pixel bias that
+                           # does not average away. The track's terms (gauge, rail edges, bed
+                           # depth: the track section) add to it; the three constructions' scale
+                           # errors start correlated through these shared terms, and fixes
+                           # calibrate them (docs/error-budget.md)
   shift_bias_sigma: 3.0e-4 # m (0 .. 0.1): the part of the correlator's error that every frame
                            # matched against one keyframe shares (sub-pixel bias of that scene,
                            # the keyframe's own rail pose), so that it does not average away.
@@ -250,6 +277,11 @@ fusion:
   bound_limit_m: 5.0       # confidence bounds wider than bound_limit_m + bound_limit_fraction *
   bound_limit_fraction: 0.05  # (distance since the last fix) are not valid: the ETCS odometry
                            # envelope (5 m + 5 %)
+  calibration_file: ""     # the unit's learned distance scale (docs/calibration-file.md): read
+                           # at start (a corrupt, foreign or implausible file is ignored with a
+                           # warning), written atomically by `run` when it stops after two or
+                           # more accepted fixes, and by `trainmouse calibrate`. On the vehicle:
+                           # /var/lib/trainmouse/scale-calibration.yaml; "": none
 
 # Output to the train control system over SocketCAN (src/output, drivers/can).
 can:

@@ -4,6 +4,7 @@ add_library(trainmouse_replay replay.cpp tag_fixes.cpp detect_tags.cpp debug_vid
 target_link_libraries(trainmouse_replay
   PUBLIC trainmouse_core trainmouse_mouse trainmouse_fusion trainmouse_pipeline trainmouse_tags
   PRIVATE trainmouse_output Threads::Threads Boost::headers opencv_videoio)
+target_compile_definitions(trainmouse_replay PRIVATE PROJECT_VERSION_TEXT="${PROJECT_VERSION}")
 
 # `trainmouse run`: the only place where concrete drivers meet the pipeline.
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)

@@ -571,6 +571,15 @@ int runDaemon(Config config, const RunOptions& o) {
       exit_code = kExitFailed;
     }
   const double wall = static_cast<double>(monotonicNs() - start_ns) * 1e-9;
+  if (!config.fusion.calibration_file.empty()) {
+    // What this run learned of the scale, for the next run (docs/calibration-file.md).
+    auto w = writeLearnedScale(config, *step, config.fusion.calibration_file,
+                               std::abs(step->fusion().filter().x()(fusion::kS)));
+    if (w)
+      log->info("{}", *w);
+    else
+      log->info("{}", w.error().message);
+  }
 
   if (o.summary) {
     const pipeline::LoopSnapshot snap = loop->snapshot();

@@ -259,6 +259,21 @@ static int runCommandLine(int argc, char** argv) {
                      "also write each frame's stage times, CSV frame,pose_ms,rectify_ms,match_ms,"
                      "total_ms (for trainmouse report)");
 
+  trainmouse::app::ReplayOptions cal;
+  auto* calibrate = app.add_subcommand(
+      "calibrate",
+      "learn the unit's distance scale from a sequence with fixes (its tags, or --fixes) and "
+      "write the calibration file that run reads (docs/calibration-file.md)");
+  calibrate->add_option("SEQ", cal.sequence, "sequence directory")->required();
+  calibrate->add_option("--fixes", cal.fixes,
+                        "position fixes CSV t_ns,s_m,sigma_m[,tag_id] (surveyed references)");
+  calibrate
+      ->add_option("--out", cal.calibration_out,
+                   "calibration file to write (the config's fusion.calibration_file on the unit)")
+      ->required();
+  calibrate->add_option("-o,--output", cal.output, "also write the replay CSV");
+  calibrate->add_flag("-q,--quiet", cal.quiet, "no progress line");
+
   trainmouse::app::RunOptions run_opts;
   std::optional<double> run_rate;
   auto* run = app.add_subcommand(
@@ -350,6 +365,10 @@ static int runCommandLine(int argc, char** argv) {
   if (*simulate) return runSimulate(g, so);
   if (*validate) return runValidate(g, validate_dir);
   if (*replay) return runReplay(g, ro);
+  if (*calibrate) {
+    if (cal.output.empty()) cal.output = "/dev/null";
+    return runReplay(g, cal);
+  }
   if (*detect_tags) return runDetectTags(g, dto);
   if (*record) return runRecord(g, rec_opts);
   if (*convert) return runConvert(g, conv_opts);

@@ -26,6 +26,7 @@
 #include "app/tag_fixes.hpp"
 #include "core/logging.hpp"
 #include "core/text.hpp"
+#include "fusion/scale_calibration.hpp"
 #include "output/candump_log.hpp"
 
 namespace trainmouse::app {
@@ -228,7 +229,7 @@ std::string replayCsvHeader() {
          "v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,"
          "var_yaw_rate,sfm_status,sfm_keyframe,sfm_features,sfm_kept,sfm_rejected,sfm_yaw_rad,"
          "sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px,"
-         "curvature_rate_1pm2";
+         "curvature_rate_1pm2,construction,bed_depth_m,raised_step,var_scale";
 }
 
 std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
@@ -261,7 +262,9 @@ std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
       fmt::format(",{},{},{},{},{},{},{},{},{},{},{}", csvField(m.status), m.keyframe, m.features,
                   m.kept, m.rejected, value(m.yaw_rad), value(m.var_yaw), value(m.yaw_rate_rps),
                   value(m.pitch_rate_rps), value(m.roll_rate_rps), value(m.rms_px));
-  row += fmt::format(",{}", formatNumber(e.pose.curvature_rate_1pm2));
+  row += fmt::format(",{},{},{},{},{}", formatNumber(e.pose.curvature_rate_1pm2),
+                     constructionName(e.construction), formatNumber(e.bed_depth_m),
+                     formatNumber(e.pose.raised_step), formatNumber(f.var_scale));
   return row;
 }
 
@@ -585,6 +588,34 @@ std::string formatReplaySummary(const ReplaySummary& s) {
 
 // ---------------------------------------------------------------------------------------------
 
+Expected<std::string> writeLearnedScale(const Config& config, const pipeline::NavigationStep& step,
+                                        const std::filesystem::path& file, double distance_m) {
+  const auto& counters = step.fusion().counters();
+  if (counters.fixes_accepted < 2)
+    return fail(
+        fmt::format("scale calibration not written to {}: {} fix(es) accepted, two or more "
+                    "are needed to learn the scale",
+                    file.string(), counters.fixes_accepted));
+  const fusion::ScaleState learned = step.fusion().scaleState();
+  fusion::ScaleCalibration cal;
+  cal.scale_error = learned.mean;
+  cal.covariance = learned.covariance;
+  cal.software_version = PROJECT_VERSION_TEXT;
+  cal.written_unix_s = std::chrono::duration_cast<std::chrono::seconds>(
+                           std::chrono::system_clock::now().time_since_epoch())
+                           .count();
+  cal.camera_fingerprint = fusion::cameraFingerprint(config.track.model);
+  cal.distance_m = distance_m;
+  cal.fixes = static_cast<int>(counters.fixes_accepted);
+  if (auto w = fusion::writeScaleCalibration(file, cal); !w) return std::unexpected(w.error());
+  return fmt::format(
+      "scale calibration written to {}: flush {:+.6f} +- {:.6f}, ballasted "
+      "{:+.6f} +- {:.6f}, slab {:+.6f} +- {:.6f} ({} fixes over {:.1f} m)",
+      file.string(), cal.scale_error[0], std::sqrt(cal.covariance(0, 0)), cal.scale_error[1],
+      std::sqrt(cal.covariance(1, 1)), cal.scale_error[2], std::sqrt(cal.covariance(2, 2)),
+      cal.fixes, distance_m);
+}
+
 int runReplay(const Config& config, const ReplayOptions& o) {
   auto log = logger("app");
   if (isRecordingDirectory(o.sequence)) {
@@ -835,6 +866,15 @@ int runReplay(const Config& config, const ReplayOptions& o) {
   if (failure) {
     std::fprintf(stderr, "trainmouse replay: %s\n", failure->message.c_str());
     return kExitFailed;
+  }
+  if (!o.calibration_out.empty()) {
+    const double distance = frames.empty() ? 0.0 : std::abs(frames.back().s_m - frames.front().s_m);
+    auto w = writeLearnedScale(config, *step, o.calibration_out, distance);
+    if (!w) {
+      std::fprintf(stderr, "trainmouse calibrate: %s\n", w.error().message.c_str());
+      return kExitFailed;
+    }
+    std::printf("%s\n", w->c_str());
   }
   return kExitOk;
 }

@@ -28,7 +28,14 @@ struct ReplayOptions {
   std::filesystem::path fixes;        // position fixes CSV (t_ns,s_m,sigma_m[,tag_id]); empty: none
   std::filesystem::path debug_video;  // MJPEG AVI of each frame's views (debug_video.hpp)
   std::filesystem::path timings;      // CSV frame,pose_ms,rectify_ms,match_ms,total_ms
+  std::filesystem::path calibration_out;  // write the learned scale here (trainmouse calibrate)
 };
+
+// Writes what the step's fusion learned of the distance scale to `file` (atomically), when at
+// least two fixes were accepted (one fix gives the offset, not the scale). Returns a message
+// for the log either way.
+Expected<std::string> writeLearnedScale(const Config& config, const pipeline::NavigationStep& step,
+                                        const std::filesystem::path& file, double distance_m);
 
 // Position fixes from a file (e.g. surveyed references logged on a test run), validated: a
 // header t_ns,s_m,sigma_m[,tag_id], strictly increasing t_ns, finite s_m, sigma_m > 0; every

@@ -75,6 +75,13 @@ GpioLine readGpioLine(YamlMap& m, const char* key) {
   return line;
 }
 
+std::optional<TrackConstruction> parseConstruction(std::string_view name) {
+  for (int k = 0; k < kTrackConstructions; ++k)
+    if (constructionName(static_cast<TrackConstruction>(k)) == name)
+      return static_cast<TrackConstruction>(k);
+  return std::nullopt;
+}
+
 constexpr std::string_view kModelKeys[] = {"width", "height",     "bit_depth",
                                            "K",     "distortion", "mount"};
 
@@ -168,6 +175,33 @@ Config parseRoot(YamlMap& root, const std::string& source) {
   Config cfg;
   cfg.source_file = source;
   cfg.track_gauge_m = root.number("track_gauge_m", cfg.track_gauge_m, Range::closed(0.5, 2.0));
+
+  // track
+  {
+    YamlMap m = root.section("track");
+    auto& t = cfg.track_bed;
+    const std::string c = m.choice("construction", {"auto", "flush", "ballasted", "slab"}, "auto");
+    t.construction_auto = c == "auto";
+    if (!t.construction_auto) t.construction = *parseConstruction(c);
+    t.raised_construction =
+        *parseConstruction(m.choice("raised_construction", {"ballasted", "slab"}, "ballasted"));
+    t.gauge_sigma_m = m.number("gauge_sigma_m", t.gauge_sigma_m, Range::closed(0.0, 0.05));
+    t.rail_edge_inset_m =
+        m.number("rail_edge_inset_m", t.rail_edge_inset_m, Range::closed(-0.03, 0.03));
+    t.rail_edge_bias_sigma_m =
+        m.number("rail_edge_bias_sigma_m", t.rail_edge_bias_sigma_m, Range::closed(0.0, 0.05));
+    YamlMap depths = m.section("bed_depth");
+    for (int k = 0; k < kTrackConstructions; ++k) {
+      const auto kind = static_cast<TrackConstruction>(k);
+      YamlMap d = depths.section(constructionName(kind));
+      BedDepth& b = t.depth[static_cast<std::size_t>(k)];
+      b.depth_m = d.number("depth_m", b.depth_m, Range::closed(0.0, 1.0));
+      b.sigma_m = d.number("sigma_m", b.sigma_m, Range::closed(0.0, 0.5));
+      d.finish();
+    }
+    depths.finish();
+    m.finish();
+  }
 
   // cameras
   {
@@ -372,6 +406,7 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     p.bound_limit_m = m.number("bound_limit_m", p.bound_limit_m, Range::positive());
     p.bound_limit_fraction =
         m.number("bound_limit_fraction", p.bound_limit_fraction, Range::closed(0.0, 1.0));
+    p.calibration_file = m.string("calibration_file", p.calibration_file);
     m.finish();
   }
 
@@ -488,6 +523,18 @@ Config parseRoot(YamlMap& root, const std::string& source) {
 }
 
 }  // namespace
+
+std::string_view constructionName(TrackConstruction c) {
+  switch (c) {
+    case TrackConstruction::flush:
+      return "flush";
+    case TrackConstruction::ballasted:
+      return "ballasted";
+    case TrackConstruction::slab:
+      return "slab";
+  }
+  return "flush";
+}
 
 Expected<Config> parseConfig(const std::string& yaml_text, const std::string& name) {
   try {

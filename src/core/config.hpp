@@ -110,7 +110,7 @@ struct FusionParams {
   double jerk_psd = 0.5;                  // process noise, (m/s^3)^2 / Hz
   double yaw_accel_psd = 4e-7;            // process noise of the yaw rate, (rad/s^2)^2 / Hz
   double yaw_jerk_psd = 1e-5;             // of the yaw acceleration, (rad/s^3)^2 / Hz
-  double distance_scale_sigma = 1e-4;     // relative 1-sigma error of the correlator's scale
+  double distance_scale_sigma = 5e-4;     // relative 1-sigma scale error of the unit itself
   double shift_bias_sigma = 3e-4;         // m, error shared by all shifts against one keyframe
   double gate_probability = 0.999;        // Mahalanobis gate
   int tag_lag_frames = 6;                 // fixed lag at which tag fixes enter the filter
@@ -120,6 +120,37 @@ struct FusionParams {
   double max_dead_reckoning_s = 0.5;   // no accepted correlator shift for longer: not valid
   double bound_limit_m = 5.0;          // bounds wider than limit_m + limit_fraction * distance
   double bound_limit_fraction = 0.05;  // since the last fix (ETCS): degraded and not valid
+  // The unit's learned distance scale (docs/calibration-file.md), read at start and written by
+  // `run` at its end and by `calibrate`; empty: none, the scale starts from the error budget.
+  std::string calibration_file;
+};
+
+// What the track under the correlator's view is made of. The correlator tracks the bed, which lies
+// below the rail plane on raised track, so the bed's depth enters the metric scale; and the error
+// budget of that scale (DESIGN.md "Conventions of geometry", docs/error-budget.md).
+enum class TrackConstruction : std::uint8_t { flush = 0, ballasted = 1, slab = 2 };
+inline constexpr int kTrackConstructions = 3;
+std::string_view constructionName(TrackConstruction c);
+
+struct BedDepth {
+  double depth_m = 0.0;  // of the surface the correlator tracks below the rail plane
+  double sigma_m = 0.0;  // 1 sigma: how it varies between lines and along one
+};
+
+struct TrackParams {
+  // auto: the unit tells flush from raised rails by the rail heads' inner faces it sees, and
+  // takes `raised_construction` for raised rails.
+  bool construction_auto = true;
+  TrackConstruction construction = TrackConstruction::ballasted;  // when not auto
+  TrackConstruction raised_construction = TrackConstruction::ballasted;
+  std::array<BedDepth, kTrackConstructions> depth{BedDepth{0.0, 0.003}, BedDepth{0.20, 0.025},
+                                                  BedDepth{0.17, 0.015}};
+  double gauge_sigma_m = 0.002;  // the line's gauge against track_gauge_m, 1 sigma
+  // The edge the rail fit finds on each head lies this far outward of the gauge face (measured
+  // 14 mm below the top): the bright top ends on the head's rounded corner (UIC 60: r 13 mm).
+  double rail_edge_inset_m = 0.0;
+  double rail_edge_bias_sigma_m = 0.008;  // its spread: wear, rounding, running band, rust
+  const BedDepth& depthOf(TrackConstruction c) const { return depth[static_cast<std::size_t>(c)]; }
 };
 
 struct CanConfig {
@@ -199,6 +230,7 @@ struct SimulatorParams {
 struct Config {
   std::string source_file;  // the file it was read from, for messages
   double track_gauge_m = 1.435;
+  TrackParams track_bed;
   CameraConfig track;
   CameraConfig tags;
   RectifiedRegion rectified;

@@ -2,6 +2,7 @@
 
 #include <fmt/format.h>
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <boost/math/distributions/chi_squared.hpp>
 #include <boost/math/distributions/normal.hpp>
@@ -47,13 +48,49 @@ constexpr double kMaxShiftNoiseScale = 25.0;  // a correlator 5x worse than it s
 constexpr int kStartFrames = 2;
 constexpr int kRecoveryFrames = 10;
 
+double sq(double x) {
+  return x * x;
+}
+
 bool earlier(const PositionFix& a, const PositionFix& b) {
   return std::tie(a.t_ns, a.tag_id, a.s_m, a.var_s) < std::tie(b.t_ns, b.tag_id, b.s_m, b.var_s);
 }
 
 }  // namespace
 
+ScaleState scalePriorFromConfig(const Config& config) {
+  const TrackParams& t = config.track_bed;
+  const double g = config.track_gauge_m;
+  const double L = config.track.model.mount.height_m;
+  // The rails give the camera's height from the gauge: a line whose gauge is off by dg, or whose
+  // gauge faces are found off by b each, reads every distance off by dg / g (2 b / g).
+  const double shared = sq(config.fusion.distance_scale_sigma) + sq(t.gauge_sigma_m / g) +
+                        sq(2.0 * t.rail_edge_bias_sigma_m / g);
+  ScaleState prior;
+  prior.covariance.setConstant(shared);
+  for (int c = 0; c < kTrackConstructions; ++c) {
+    const BedDepth& d = t.depth[static_cast<std::size_t>(c)];
+    prior.covariance(c, c) += sq(d.sigma_m / (L + d.depth_m));
+  }
+  return prior;
+}
+
 Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params) {
+  ScaleState prior;
+  prior.covariance.setConstant(params.distance_scale_sigma * params.distance_scale_sigma);
+  return create(params, prior);
+}
+
+ScaleState NavigationFusion::scaleState() const {
+  ScaleState s;
+  for (int c = 0; c < kScaleStates; ++c)
+    s.mean[static_cast<std::size_t>(c)] = filter_.x()(scaleIndex(c));
+  s.covariance = filter_.P().block<kScaleStates, kScaleStates>(kScaleFlush, kScaleFlush);
+  return s;
+}
+
+Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params,
+                                                    const ScaleState& prior) {
   if (!(params.gate_probability > 0.0 && params.gate_probability < 1.0))
     return fail(
         fmt::format("fusion.gate_probability: must be in (0, 1), got {}", params.gate_probability));
@@ -66,10 +103,16 @@ Expected<NavigationFusion> NavigationFusion::create(const FusionParams& params) 
       !(params.standstill_speed_sigma > 0.0) || !(params.distance_scale_sigma >= 0.0) ||
       !(params.shift_bias_sigma >= 0.0))
     return fail("fusion: process noise, standstill sigma and scale sigma must be positive");
-  return NavigationFusion(params);
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(prior.covariance);
+  if (!prior.covariance.allFinite() || eig.info() != Eigen::Success ||
+      eig.eigenvalues().minCoeff() < -1e-15 ||
+      !std::all_of(prior.mean.begin(), prior.mean.end(), [](double k) { return std::isfinite(k); }))
+    return fail("fusion: the scale prior must be finite with a positive semi-definite covariance");
+  return NavigationFusion(params, prior);
 }
 
-NavigationFusion::NavigationFusion(const FusionParams& params) : params_(params) {
+NavigationFusion::NavigationFusion(const FusionParams& params, const ScaleState& prior)
+    : params_(params), scale_prior_(prior) {
   noise_.jerk_psd = params.jerk_psd;
   noise_.yaw_accel_psd = params.yaw_accel_psd;
   noise_.yaw_jerk_psd = params.yaw_jerk_psd;
@@ -89,7 +132,9 @@ void NavigationFusion::initialise(const CorrelatorObservation& obs) {
   P(kA, kA) = kPriorAccelSigma * kPriorAccelSigma;
   P(kYawRate, kYawRate) = kPriorYawRateSigma * kPriorYawRateSigma;
   P(kYawAccel, kYawAccel) = kPriorYawAccelSigma * kPriorYawAccelSigma;
-  P(kScale, kScale) = params_.distance_scale_sigma * params_.distance_scale_sigma;
+  for (int c = 0; c < kScaleStates; ++c)
+    x(scaleIndex(c)) = scale_prior_.mean[static_cast<std::size_t>(c)];
+  P.block<kScaleStates, kScaleStates>(kScaleFlush, kScaleFlush) = scale_prior_.covariance;
   P(kShiftBias, kShiftBias) = params_.shift_bias_sigma * params_.shift_bias_sigma;
   filter_.reset(obs.t_ns, x, P);
   clone_frame_ = obs.keyframe;
@@ -188,12 +233,13 @@ void NavigationFusion::runStep(Step& step, bool first) {
 
   if (obs.has_shift && obs.shift_keyframe == clone_frame_ && obs.shift_keyframe != obs.frame) {
     const StateVector& x = filter_.x();
-    const double k = x(kScale);
+    const int ks = scaleIndex(std::clamp(obs.construction, 0, kScaleStates - 1));
+    const double k = x(ks);
     const double d = x(kS) - x(kKeyframeS);
     MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
     H(0, kS) = 1.0 + k;
     H(0, kKeyframeS) = -(1.0 + k);
-    H(0, kScale) = d;
+    H(0, ks) = d;
     H(0, kShiftBias) = 1.0;
     const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d - x(kShiftBias));
     if (first) step.shift_noise_scale = shiftNoiseScale();
@@ -486,7 +532,9 @@ FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
   e.var_a = P(kA, kA);
   e.var_heading = P(kHeading, kHeading);
   e.var_yaw_rate = P(kYawRate, kYawRate);
-  e.scale_error = x(kScale);
+  e.construction = std::clamp(obs.construction, 0, kScaleStates - 1);
+  e.scale_error = x(scaleIndex(e.construction));
+  e.var_scale = P(scaleIndex(e.construction), scaleIndex(e.construction));
   const double half_s = bound_z_ * std::sqrt(std::max(0.0, e.var_s));
   const double half_v = bound_z_ * std::sqrt(std::max(0.0, e.var_v));
   e.s_lower_m = e.s_m - half_s;

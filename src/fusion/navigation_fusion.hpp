@@ -9,6 +9,7 @@
 // The correlator's shifts are measured against a keyframe and share its error, so the filter
 // keeps the position at the keyframe's capture as a state (a clone) and measures the shift as
 // s - s_keyframe: integrating speeds instead would count the same error again every frame.
+#include <Eigen/Core>
 #include <array>
 #include <cstdint>
 #include <vector>
@@ -28,6 +29,9 @@ struct CorrelatorObservation {
   double var_shift = 0.0;  // m^2
   std::int64_t shift_keyframe = -1;
   std::int64_t keyframe = -1;  // the keyframe in use after this frame
+  // The track construction under the shift's keyframe (TrackConstruction: 0 flush, 1 ballasted,
+  // 2 slab): its scale state is the one the shift measures.
+  int construction = 0;
   bool standstill = false;     // the correlator sees the train at rest
   bool motion_start = false;   // first frame of motion after rest
   bool has_curvature = false;  // the track's curvature at the vehicle and its rate, from the rails
@@ -65,7 +69,9 @@ struct FusedEstimate {
   double yaw_rate_rps = 0.0;
   double var_s = 0.0, var_v = 0.0, cov_sv = 0.0, var_a = 0.0;
   double var_heading = 0.0, var_yaw_rate = 0.0;
-  double scale_error = 0.0;                 // the filter's estimate of the correlator's scale error
+  double scale_error = 0.0;  // the filter's estimate of the correlator's scale error (of the
+  double var_scale = 0.0;    // construction in force) and its variance
+  int construction = 0;
   double s_lower_m = 0.0, s_upper_m = 0.0;  // two-sided bounds at the configured confidence
   double v_lower_mps = 0.0, v_upper_mps = 0.0;
   bool valid = false;
@@ -105,10 +111,26 @@ struct FusionCounters {
   }
 };
 
+// The scale errors of the three constructions (flush, ballasted, slab): their mean and
+// covariance, as the filter starts from (the error budget, or a persisted calibration) and as it
+// learns them from fixes.
+struct ScaleState {
+  std::array<double, kScaleStates> mean{};
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+};
+// The error budget of the distance scale from the configuration (docs/error-budget.md): the
+// unit's own error (fusion.distance_scale_sigma), the line's gauge and the rail-edge bias, shared
+// by all constructions, and each construction's bed depth.
+ScaleState scalePriorFromConfig(const Config& config);
+
 class NavigationFusion {
  public:
   // The history (tag_lag_frames + 2 steps) and the fix queue are allocated here, once.
+  // Without a scale prior: distance_scale_sigma alone, shared by the constructions.
   static Expected<NavigationFusion> create(const FusionParams& params);
+  static Expected<NavigationFusion> create(const FusionParams& params, const ScaleState& prior);
+  // What the filter knows of the scale now (for a persisted calibration).
+  ScaleState scaleState() const;
 
   // One loop iteration: the correlator's frame, then the fixes that fall due at this frame.
   FusedEstimate process(const CorrelatorObservation& obs);
@@ -143,7 +165,7 @@ class NavigationFusion {
     std::int64_t arrival_step = 0;
   };
 
-  explicit NavigationFusion(const FusionParams& params);
+  NavigationFusion(const FusionParams& params, const ScaleState& prior);
   void initialise(const CorrelatorObservation& obs);
   // Runs one step on filter_; `first` decides fixes and counts, a re-run follows the decisions.
   void runStep(Step& step, bool first);
@@ -156,6 +178,7 @@ class NavigationFusion {
   FusedEstimate makeEstimate(const CorrelatorObservation& obs);
 
   FusionParams params_;
+  ScaleState scale_prior_;
   MotionNoise noise_;
   double gate1_ = 0.0, gate2_ = 0.0;  // chi-square gates, 1 and 2 degrees of freedom
   double bound_z_ = 0.0;              // normal quantile of the two-sided confidence

@@ -68,7 +68,7 @@ UpdateResult TrainMotionFilter::update(const MeasurementMatrix<M>& H,
   r.d2 = innovation.dot(S_inverse * innovation);
   if (!(r.d2 <= gate_d2)) return r;
   Eigen::Matrix<double, kStateSize, M> K = PHt * S_inverse;
-  if (consider_scale) K.row(kScale).setZero();
+  if (consider_scale) K.template middleRows<kScaleStates>(kScaleFlush).setZero();
   x_ += K * innovation;
   // Joseph form: stays symmetric and positive whatever the rounding.
   const StateMatrix IKH = StateMatrix::Identity() - K * H;

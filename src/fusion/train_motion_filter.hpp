@@ -10,13 +10,19 @@ namespace trainmouse::fusion {
 
 // NOLINTNEXTLINE(performance-enum-size): indexes Eigen matrices, whose index type is int
 enum StateIndex : int {
-  kS = 0,            // along-track position since the start of the run, m
-  kV,                // speed, m/s, forward positive
-  kA,                // acceleration, m/s^2
-  kHeading,          // planar heading relative to the start of the run, rad
-  kYawRate,          // rad/s
-  kYawAccel,         // rad/s^2: a transition curve is a ramp of the yaw rate
-  kScale,            // relative error of the correlator's distance scale: it reads (1 + k) * true
+  kS = 0,     // along-track position since the start of the run, m
+  kV,         // speed, m/s, forward positive
+  kA,         // acceleration, m/s^2
+  kHeading,   // planar heading relative to the start of the run, rad
+  kYawRate,   // rad/s
+  kYawAccel,  // rad/s^2: a transition curve is a ramp of the yaw rate
+  // Relative error of the correlator's distance scale, one per track construction (flush,
+  // ballasted, slab: the bed's depth below the rails differs): it reads (1 + k) * true. They
+  // share the unit's own error (camera, gauge), so their prior is correlated, and a fix on one
+  // kind of track teaches the others what they share.
+  kScaleFlush,
+  kScaleBallasted,
+  kScaleSlab,
   kKeyframeS,        // s at the capture of the correlator's keyframe (a clone of kS)
   kChainageOffset,   // absolute route chainage - s, once tag fixes gave it
   kShiftBias,        // error common to every shift against the current keyframe (sub-pixel
@@ -28,6 +34,12 @@ enum StateIndex : int {
 
 using StateVector = Eigen::Matrix<double, kStateSize, 1>;
 using StateMatrix = Eigen::Matrix<double, kStateSize, kStateSize>;
+inline constexpr int kScaleStates = 3;
+// The scale state of construction c (0 flush, 1 ballasted, 2 slab: TrackConstruction).
+constexpr int scaleIndex(int construction) {
+  return kScaleFlush + construction;
+}
+
 template <int M>
 using MeasurementMatrix = Eigen::Matrix<double, M, kStateSize>;
 

@@ -15,6 +15,14 @@ constexpr double kMoveBand_m = 0.0025;
 constexpr int kStillFrames = 15;
 // Below this speed a new keyframe goes in the middle of the view: the train may go either way.
 constexpr double kSlow_mps = 0.3;
+// Raised rails against flush ones (TrackPose::raised_step, in units of the bed's contrast): a
+// UIC 60 rail on sleepers reads 1.3 .. 1.8 on both renderers, a flush rail 0.05 .. 0.45 (brick
+// paving laid along the rails reads highest; docs/error-budget.md).
+// Between them the last decision holds, and it changes only after kConstructionFrames frames
+// that agree.
+constexpr double kRaisedAbove = 0.7;
+constexpr double kFlushBelow = 0.5;
+constexpr int kConstructionFrames = 5;
 
 std::int64_t nowNs() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
@@ -50,7 +58,8 @@ Expected<TrackOdometer> TrackOdometer::create(const Config& config) {
                                                refinementFromConfig(config.mouse));
   if (!correlator) return std::unexpected(correlator.error());
   TrackPoseParams pose_params;
-  pose_params.gauge_m = config.track_gauge_m;
+  // The rail fit sees the edges of the bright head tops, a little outward of the gauge faces.
+  pose_params.gauge_m = config.track_gauge_m + 2.0 * config.track_bed.rail_edge_inset_m;
   TrackPoseEstimator pose(config.track.model, rectifier->geometry(), pose_params);
   return TrackOdometer(std::move(*rectifier), std::move(*correlator), std::move(pose), config);
 }
@@ -60,8 +69,42 @@ TrackOdometer::TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator,
     : rectifier_(std::move(rectifier)),
       correlator_(std::move(correlator)),
       pose_estimator_(std::move(pose)),
-      params_(config.mouse) {
+      params_(config.mouse),
+      track_(config.track_bed) {
+  construction_ = track_.construction_auto ? track_.raised_construction : track_.construction;
+  keyframe_construction_ = construction_;
   top_.create(rectifier_.geometry().rows, rectifier_.geometry().cols, CV_32FC1);
+}
+
+Mount TrackOdometer::bedMount(const Mount& rails, TrackConstruction c) const {
+  // The bed the correlator tracks lies below the rail plane: to the camera it is a plane
+  // further away, the same view scaled by (L + D) / L.
+  Mount m = rails;
+  m.height_m += track_.depthOf(c).depth_m;
+  return m;
+}
+
+TrackConstruction TrackOdometer::updateConstruction(const TrackPose& pose) {
+  if (!track_.construction_auto) return construction_;
+  if (!pose.valid || pose.raised_rows < 10) return construction_;
+  const bool raised_now = pose.raised_step > kRaisedAbove;
+  const bool flush_now = pose.raised_step < kFlushBelow;
+  if (!raised_now && !flush_now) return construction_;
+  const TrackConstruction seen = raised_now ? track_.raised_construction : TrackConstruction::flush;
+  if (!construction_known_) {
+    construction_known_ = true;
+    construction_ = seen;
+    construction_votes_ = 0;
+    return construction_;
+  }
+  if (seen == construction_) {
+    construction_votes_ = 0;
+  } else if (++construction_votes_ >= kConstructionFrames) {
+    construction_ = seen;
+    construction_votes_ = 0;
+    ++counters_.construction_changes;
+  }
+  return construction_;
 }
 
 OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
@@ -85,9 +128,13 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
 
   e.pose = pose_estimator_.estimate(image);
   if (!e.pose.valid) ++counters_.pose_failures;
+  e.construction_seen = e.pose.raised_step > kRaisedAbove;
+  updateConstruction(e.pose);
   const std::int64_t t1 = nowNs();
   const TopViewGeometry& g = rectifier_.geometry();
-  const Eigen::Matrix3d Q = topViewToGround(g, rectifier_.camera().mount, e.pose.mount);
+  if (!started_ || !correlator_.hasKeyframe()) keyframe_construction_ = construction_;
+  Eigen::Matrix3d Q =
+      topViewToGround(g, rectifier_.camera().mount, bedMount(e.pose.mount, keyframe_construction_));
   // Only what the correlator will read is rectified (the whole view on request).
   std::int64_t rectify_ns = 0;
   auto rectify = [&](const cv::Rect& area) {
@@ -106,6 +153,8 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     e.time_match_ns = t3 - t1 - rectify_ns;
     e.time_total_ns = t3 - t0;
     e.keyframe = keyframe_frame_;
+    e.construction = keyframe_construction_;
+    e.bed_depth_m = track_.depthOf(keyframe_construction_).depth_m;
     if (e.valid) ++counters_.valid_frames;
     return e;
   };
@@ -176,6 +225,28 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     // The shift's variance: the correlation's own, plus the rail pose's uncertainty moving
     // the view of this frame and of the keyframe (independent fits).
     var_shift = m.cov_m2(0, 0) + 2.0 * poseVariance(e.pose, correlator_.templateCentreGround().x());
+    // Rails that read otherwise than the keyframe's construction (a level crossing begins, or
+    // the reading is unsure): the patch may lie at either depth.
+    const bool decisive =
+        e.pose.valid && (e.pose.raised_step > kRaisedAbove || e.pose.raised_step < kFlushBelow);
+    if (track_.construction_auto && !construction_known_) {
+      // Not yet told: either depth.
+      const double dd = track_.depthOf(track_.raised_construction).depth_m -
+                        track_.depthOf(TrackConstruction::flush).depth_m;
+      const double rel =
+          dd / (e.pose.mount.height_m + track_.depthOf(keyframe_construction_).depth_m);
+      var_shift += m.shift_m.x() * m.shift_m.x() * rel * rel;
+    } else if (track_.construction_auto && decisive) {
+      const TrackConstruction seen =
+          e.construction_seen ? track_.raised_construction : TrackConstruction::flush;
+      if (seen != keyframe_construction_) {
+        const double dd =
+            track_.depthOf(seen).depth_m - track_.depthOf(keyframe_construction_).depth_m;
+        const double rel =
+            dd / (e.pose.mount.height_m + track_.depthOf(keyframe_construction_).depth_m);
+        var_shift += m.shift_m.x() * m.shift_m.x() * rel * rel;
+      }
+    }
     last_lat_v_ = (m.shift_m.y() - last_shift_.y()) / dt;
     last_shift_ = m.shift_m;
     e.dx_px = m.dx_px;
@@ -184,6 +255,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     e.shift_m = m.shift_m.x();
     e.var_shift = var_shift;
     e.shift_keyframe = keyframe_frame_;
+    e.shift_construction = keyframe_construction_;
     need_wide_search_ = false;
   } else {
     // Dead reckoning on the last speed; the next frame searches wide.
@@ -239,6 +311,11 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   // the view; else this frame becomes the keyframe.
   const Eigen::Vector2d next = last_shift_ + Eigen::Vector2d(e.v_mps, last_lat_v_) * dt * 1.5;
   if (!correlator_.fits(Q, next, band + 2.0)) {
+    if (construction_ != keyframe_construction_) {
+      keyframe_construction_ = construction_;
+      Q = topViewToGround(g, rectifier_.camera().mount,
+                          bedMount(e.pose.mount, keyframe_construction_));
+    }
     keyframe_s_ = s_measured;
     keyframe_var_s_ = e.var_s;
     last_shift_.setZero();

@@ -29,12 +29,18 @@ struct OdometryEstimate {
   double dx_px = 0.0;         // raw correlator shift since the keyframe, top-view pixels
   double dy_px = 0.0;
   double sigma_z = 0.0;
+  // The track under the view (TrackConstruction) and the depth of the bed the correlator tracks
+  // below the rail plane, as used for the shifts against the current keyframe.
+  TrackConstruction construction = TrackConstruction::ballasted;
+  double bed_depth_m = 0.0;
+  bool construction_seen = false;  // auto: this frame's rails say raised (true) or flush
   // The along-track shift measured in this frame against keyframe `shift_keyframe`, in metres
   // on the ground, and its variance: what the fusion uses (NaN when nothing was measured).
   // Shifts against one keyframe share its error; s_m and v_mps hide that structure.
   double shift_m = std::numeric_limits<double>::quiet_NaN();
   double var_shift = std::numeric_limits<double>::quiet_NaN();
   std::int64_t shift_keyframe = -1;
+  TrackConstruction shift_construction = TrackConstruction::ballasted;  // of shift_keyframe
   std::string_view status;    // "ok" or why the frame is not valid
   std::int64_t keyframe = 0;  // frame number of the keyframe in use
   bool keyframe_switched = false;
@@ -53,6 +59,7 @@ struct OdometryCounters {
   std::int64_t ambiguous = 0;
   std::int64_t pose_failures = 0;
   std::int64_t gaps = 0;  // frame-number gaps seen (dropped frames)
+  std::int64_t construction_changes = 0;
 };
 
 class TrackOdometer {
@@ -79,7 +86,16 @@ class TrackOdometer {
   KeyframeCorrelator correlator_;
   TrackPoseEstimator pose_estimator_;
   MouseParams params_;
+  TrackParams track_;
   cv::Mat top_;
+  // The construction under the view: fixed, or (auto) from the rails with hysteresis; the one
+  // of the keyframe's patch of bed is what its shifts are scaled with.
+  TrackConstruction construction_ = TrackConstruction::ballasted;
+  TrackConstruction keyframe_construction_ = TrackConstruction::ballasted;
+  int construction_votes_ = 0;  // consecutive frames whose rails disagree with construction_
+  bool construction_known_ = false;
+  TrackConstruction updateConstruction(const TrackPose& pose);
+  Mount bedMount(const Mount& rails, TrackConstruction c) const;
   OdometryCounters counters_;
   // Motion state.
   bool started_ = false;

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <limits>
 
 namespace trainmouse::mouse {
 
@@ -61,7 +62,104 @@ double gradientAt(const cv::Mat& img, int v, int u) {
                               : horizontalGradient<std::uint16_t>(img, v, u);
 }
 
+// Bilinear brightness at a sub-pixel position (inside the image by at least one pixel).
+template <class Pixel>
+double bilinear(const cv::Mat& img, double u, double v) {
+  const int u0 = static_cast<int>(u), v0 = static_cast<int>(v);
+  const double fu = u - u0, fv = v - v0;
+  const Pixel* a = img.ptr<Pixel>(v0);
+  const Pixel* b = img.ptr<Pixel>(v0 + 1);
+  return (1.0 - fv) * ((1.0 - fu) * a[u0] + fu * a[u0 + 1]) +
+         fv * ((1.0 - fu) * b[u0] + fu * b[u0 + 1]);
+}
+
+double brightnessAt(const cv::Mat& img, double u, double v) {
+  return img.depth() == CV_8U ? bilinear<std::uint8_t>(img, u, v)
+                              : bilinear<std::uint16_t>(img, u, v);
+}
+
+constexpr double kFootBinM = 0.005;
+constexpr int kFootFirstBin = 3;      // 15 mm: past the blur of the gauge face's own edge
+constexpr int kFootSteelEndBin = 11;  // 55 mm
+constexpr int kFootBedBin = 20;       // 100 mm
+constexpr double kFootNearM = 3.5, kFootFarM = 12.0;  // rails resolved well enough
+
 }  // namespace
+
+void TrackPoseEstimator::measureRailFoot(const cv::Mat& raw, TrackPose& pose) {
+  const Eigen::Matrix3d R = cameraToVehicle(pose.mount);
+  const Eigen::Vector3d C = cameraCentreInVehicle(pose.mount);
+  const double half_gauge = 0.5 * params_.gauge_m;
+  for (auto& p : foot_profile_) p.fill(0.0);
+  std::array<int, 2> rows{0, 0};
+  std::array<double, kFootBins> line{};
+  for (const int v : rows_) {
+    // The ground point of this row on the track centre line, then along the row's x.
+    const Eigen::Vector2d xn = pixelToNormalised(camera_, {0.5 * camera_.width, double(v)});
+    const Eigen::Vector3d ray = R * Eigen::Vector3d(xn.x(), xn.y(), 1.0);
+    if (!(ray.z() < -1e-6)) continue;
+    const double x = C.x() - C.z() / ray.z() * ray.x();
+    if (x < kFootNearM || x > kFootFarM) continue;
+    for (int side = 0; side < 2; ++side) {
+      const int sgn = side == 0 ? +1 : -1;
+      bool inside = true;
+      double sum = 0.0, sum2 = 0.0;
+      int n = 0;
+      for (int k = 0; k < kFootBins && inside; ++k) {
+        const double o = k * kFootBinM;
+        const Eigen::Vector3d P(x,
+                                railEdgeY(sgn, false, half_gauge, 0.0, pose.curvature_1pm,
+                                          pose.curvature_rate_1pm2, x) -
+                                    sgn * o,
+                                0.0);
+        const Eigen::Vector3d pc = R.transpose() * (P - C);
+        const Eigen::Vector2d px = projectToPixel(camera_, pc);
+        if (!(px.x() >= 1.0 && px.x() < camera_.width - 2.0 && px.y() >= 1.0 &&
+              px.y() < camera_.height - 2.0)) {
+          inside = false;
+          break;
+        }
+        line[static_cast<std::size_t>(k)] = brightnessAt(raw, px.x(), px.y());
+        if (k >= kFootFirstBin) {
+          sum += line[static_cast<std::size_t>(k)];
+          sum2 += line[static_cast<std::size_t>(k)] * line[static_cast<std::size_t>(k)];
+          ++n;
+        }
+      }
+      if (!inside || n < 2) continue;
+      const double mean = sum / n;
+      const double sd = std::sqrt(std::max(0.0, sum2 / n - mean * mean));
+      if (!(sd > 1e-6)) continue;
+      for (int k = kFootFirstBin; k < kFootBins; ++k)
+        foot_profile_[static_cast<std::size_t>(side)][static_cast<std::size_t>(k)] +=
+            (line[static_cast<std::size_t>(k)] - mean) / sd;
+      ++rows[static_cast<std::size_t>(side)];
+    }
+  }
+  // The foot's steel (15 .. 55 mm inside the gauge face) against the bed beyond it (100 .. 200
+  // mm), per rail; the weaker rail decides. Fixed bands, not the best split: the best of many
+  // splits finds a step in any texture.
+  double step = std::numeric_limits<double>::infinity();
+  for (int side = 0; side < 2; ++side) {
+    const int n = rows[static_cast<std::size_t>(side)];
+    if (n == 0) {
+      step = 0.0;
+      break;
+    }
+    const auto& prof = foot_profile_[static_cast<std::size_t>(side)];
+    auto mean = [&](int a, int b) {
+      double sum = 0.0;
+      for (int k = a; k < b; ++k) sum += prof[static_cast<std::size_t>(k)];
+      return sum / (b - a) / n;
+    };
+    step = std::min(step,
+                    std::abs(mean(kFootFirstBin, kFootSteelEndBin) - mean(kFootBedBin, kFootBins)));
+  }
+  const double offset = 0.5 * (kFootSteelEndBin + kFootBedBin) * kFootBinM;
+  pose.raised_step = std::isfinite(step) ? step : 0.0;
+  pose.raised_offset_m = offset;
+  pose.raised_rows = std::min(rows[0], rows[1]);
+}
 
 Eigen::Matrix3d topViewToGround(const TopViewGeometry& g, const Mount& nominal,
                                 const Mount& actual) {
@@ -320,6 +418,7 @@ TrackPose TrackPoseEstimator::estimate(const cv::Mat& raw) {
     have_last_ = false;  // search wide on the next frame
     return kept;
   }
+  measureRailFoot(raw, pose);
   last_ = pose;
   have_last_ = true;
   return pose;

@@ -5,6 +5,7 @@
 // its suspension, which a fixed rectification cannot follow). Curvature of the track (and its rate,
 // in transition curves) is fitted too, so that curves do not read as yaw or pitch.
 #include <Eigen/Core>
+#include <array>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -27,6 +28,16 @@ struct TrackPose {
   double curvature_cov = 0.0;       // of curvature and its rate, 1/m^3
   int edge_points = 0;              // edge points used
   bool valid = false;               // false: too few rail edges found; the nominal mount is kept
+  // Raised or flush rails. A rail standing on sleepers shows, just inside its gauge face, the
+  // steel of its own foot (seen past the head from a camera over the track centre) and, where
+  // the foot ends, the bed below: a step in brightness parallel to the rail, about 8 cm inside
+  // the gauge face on the rail plane for a UIC 60 rail 2.6 m below the camera. A flush rail
+  // (street track, level crossing) has the surface up to its head. raised_step is that step,
+  // the smaller of the two rails', in units of the bed's own contrast (row standard deviation),
+  // averaged along the rails in the correlator's view; raised_offset_m where it lies.
+  double raised_step = 0.0;
+  double raised_offset_m = 0.0;
+  int raised_rows = 0;  // rows that went into it
 };
 
 struct TrackPoseParams {
@@ -54,6 +65,7 @@ class TrackPoseEstimator {
     bool outer = false;         // the rail head's outer edge (else its inner, gauge face)
   };
   bool findEdges(const cv::Mat& raw, const TrackPose& prior, double window);
+  void measureRailFoot(const cv::Mat& raw, TrackPose& pose);
   TrackPose fit(const TrackPose& start);
 
   CameraModel camera_;
@@ -65,6 +77,10 @@ class TrackPoseEstimator {
   // Work buffers, kept between frames so that the steady state does not allocate.
   std::vector<double> residuals_, sorted_, r0_, r1_;
   std::vector<char> inlier_;
+  // Cross profiles inside each rail's gauge face, per rail: sums over rows of normalised
+  // brightness at kFootBins offsets.
+  static constexpr int kFootBins = 41;  // 0 .. 0.2 m in 5 mm
+  std::array<std::array<double, kFootBins>, 2> foot_profile_{};
   TrackPose last_;
   bool have_last_ = false;
 };

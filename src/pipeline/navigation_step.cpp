@@ -1,7 +1,12 @@
 #include "pipeline/navigation_step.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
+#include <filesystem>
+
+#include "core/logging.hpp"
+#include "fusion/scale_calibration.hpp"
 
 namespace trainmouse::pipeline {
 
@@ -15,6 +20,7 @@ fusion::CorrelatorObservation correlatorObservation(const mouse::OdometryEstimat
     o.shift_m = e.shift_m;
     o.var_shift = e.var_shift;
     o.shift_keyframe = e.shift_keyframe;
+    o.construction = static_cast<int>(e.shift_construction);
   }
   o.keyframe = e.keyframe;
   o.standstill = e.valid && e.standstill;
@@ -39,6 +45,42 @@ void addRotation(fusion::CorrelatorObservation& o, const sfm::SfmResult& r) {
   o.rotation_keyframe_next = r.next_keyframe;
 }
 
+namespace {
+constexpr double kCalibrationFloor = 1e-4;  // relative, 1 sigma
+}  // namespace
+
+fusion::ScaleState scalePriorOf(const Config& config) {
+  fusion::ScaleState prior = fusion::scalePriorFromConfig(config);
+  const std::string& file = config.fusion.calibration_file;
+  if (file.empty()) return prior;
+  auto log = logger("fusion");
+  std::error_code ec;
+  if (!std::filesystem::exists(file, ec)) {
+    log->info("no scale calibration in {} yet: the scale starts from the error budget", file);
+    return prior;
+  }
+  const auto now = std::chrono::duration_cast<std::chrono::seconds>(
+                       std::chrono::system_clock::now().time_since_epoch())
+                       .count();
+  auto cal = fusion::readScaleCalibration(file, fusion::cameraFingerprint(config.track.model),
+                                          fusion::CalibrationLimits{}, now);
+  if (!cal) {
+    log->warn("scale calibration ignored, the scale starts from the error budget: {}",
+              cal.error().message);
+    return prior;
+  }
+  prior.mean = cal->scale_error;
+  // Never start certain: a line's gauge and bed change between runs by more than this.
+  prior.covariance =
+      cal->covariance + Eigen::Matrix3d::Identity() * kCalibrationFloor * kCalibrationFloor;
+  log->info(
+      "scale calibration from {} (software {}, {} fixes over {:.0f} m): flush {:+.5f}, "
+      "ballasted {:+.5f}, slab {:+.5f}",
+      file, cal->software_version, cal->fixes, cal->distance_m, prior.mean[0], prior.mean[1],
+      prior.mean[2]);
+  return prior;
+}
+
 Expected<NavigationStep> NavigationStep::create(const Config& config) {
   auto odometer = mouse::TrackOdometer::create(config);
   if (!odometer) return std::unexpected(odometer.error());
@@ -48,7 +90,7 @@ Expected<NavigationStep> NavigationStep::create(const Config& config) {
     if (!t) return std::unexpected(t.error());
     tracker.emplace(std::move(*t));
   }
-  auto fusion = fusion::NavigationFusion::create(config.fusion);
+  auto fusion = fusion::NavigationFusion::create(config.fusion, scalePriorOf(config));
   if (!fusion) return std::unexpected(fusion.error());
   return NavigationStep(std::move(*odometer), std::move(tracker), std::move(*fusion),
                         config.track.model.mount);
@@ -91,6 +133,7 @@ const NavigationStep::Output& NavigationStep::process(std::int64_t frame, std::i
     in.yaw_rate_rps = predicted_yaw_rate;
     in.mount = e.pose.valid ? e.pose.mount : nominal_mount_;
     in.sigma_z = e.sigma_z;
+    in.bed_depth_m = e.bed_depth_m;
     out_.sfm = sfm_->process(in, image);
     if (fuse_sfm_) addRotation(obs, out_.sfm);
   }

@@ -35,6 +35,10 @@ fusion::CorrelatorObservation correlatorObservation(const mouse::OdometryEstimat
 // The SfM module's rotation of this frame into the fusion's observation.
 void addRotation(fusion::CorrelatorObservation& o, const sfm::SfmResult& r);
 
+// The scale prior a run starts from: the unit's persisted calibration (fusion.calibration_file)
+// when it is there and sound, else the error budget of the configuration.
+fusion::ScaleState scalePriorOf(const Config& config);
+
 class NavigationStep {
  public:
   static Expected<NavigationStep> create(const Config& config);

@@ -74,7 +74,7 @@ MotionPrediction SfmTracker::predict(const SfmFrame& in) const {
   p.kf_to_vehicle = Ck;
   p.kf_centre = ck;
   p.ground_up = Ck.transpose() * Eigen::Vector3d::UnitZ();
-  p.height_m = ck.z();
+  p.height_m = ck.z() + kf_.bed_depth_m;  // over the bed the ground features lie on
   p.sigma_z = in.sigma_z;
   return p;
 }

@@ -34,6 +34,7 @@ struct SfmFrame {
   double yaw_rate_rps = 0.0;  // predicted vehicle yaw rate (positive left)
   Mount mount;                // the camera over the rails this frame
   double sigma_z = 0.0;       // the correlator's along-track sigma, m
+  double bed_depth_m = 0.0;   // the track bed below the rail plane, where ground features lie
 };
 
 struct SfmResult {

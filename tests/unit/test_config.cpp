@@ -593,5 +593,38 @@ TEST(ConfigError, TagRegionOutsideTheTagCamera) {
   EXPECT_NE(msg.find("1280x1024"), std::string::npos) << msg;
 }
 
+TEST(Config, TrackConstructionAndDepthsAreRead) {
+  const auto cfg = parse(kMinimal +
+                         "track:\n  construction: slab\n  raised_construction: slab\n"
+                         "  bed_depth:\n    slab: {depth_m: 0.16, sigma_m: 0.01}\n"
+                         "  gauge_sigma_m: 0.003\n  rail_edge_inset_m: 0.002\n");
+  ASSERT_TRUE(cfg.has_value()) << cfg.error().message;
+  EXPECT_FALSE(cfg->track_bed.construction_auto);
+  EXPECT_EQ(cfg->track_bed.construction, TrackConstruction::slab);
+  EXPECT_EQ(cfg->track_bed.raised_construction, TrackConstruction::slab);
+  EXPECT_EQ(cfg->track_bed.depthOf(TrackConstruction::slab).depth_m, 0.16);
+  EXPECT_EQ(cfg->track_bed.depthOf(TrackConstruction::slab).sigma_m, 0.01);
+  EXPECT_EQ(cfg->track_bed.depthOf(TrackConstruction::ballasted).depth_m, 0.20) << "default";
+  EXPECT_EQ(cfg->track_bed.gauge_sigma_m, 0.003);
+  EXPECT_EQ(cfg->track_bed.rail_edge_inset_m, 0.002);
+  const auto defaults = parse(kMinimal);
+  ASSERT_TRUE(defaults.has_value());
+  EXPECT_TRUE(defaults->track_bed.construction_auto);
+}
+
+TEST(ConfigError, BadTrackConstructionAndDepths) {
+  EXPECT_EQ(errorOf(kMinimal + "track:\n  construction: gravel\n"),
+            "test.yaml:11: track.construction: must be one of auto, flush, ballasted, slab, got "
+            "'gravel'");
+  EXPECT_EQ(errorOf(kMinimal + "track:\n  raised_construction: flush\n"),
+            "test.yaml:11: track.raised_construction: must be one of ballasted, slab, got "
+            "'flush'");
+  EXPECT_EQ(errorOf(kMinimal + "track:\n  bed_depth:\n    ballasted: {depth_m: -0.2}\n"),
+            "test.yaml:12: track.bed_depth.ballasted.depth_m: must be in [0, 1], got -0.2");
+  EXPECT_EQ(errorOf(kMinimal + "track:\n  bed_depth:\n    gravel: {depth_m: 0.2}\n"),
+            "test.yaml:12: track.bed_depth.gravel: unknown key");
+  EXPECT_EQ(errorOf(kMinimal + "track:\n  rail_edge_bias_sigma_m: .nan\n"),
+            "test.yaml:11: track.rail_edge_bias_sigma_m: expected a number, got '.nan'");
+}
 }  // namespace
 }  // namespace trainmouse

@@ -568,5 +568,63 @@ TEST(Fusion, IdenticalInputsGiveBitIdenticalOutputs) {
   }
 }
 
+// A bed deeper than the configured depth: the correlator reads 1.5 % long on ballasted track,
+// 1.6 sigma of the error budget's ballasted scale. The bounds must hold it before any fix, the
+// fixes must be accepted (not refused as the old 1e-4 prior refused them), and they must teach
+// the ballasted scale, and the shared part to the flush scale, which was never run on.
+TEST(Fusion, BedDepthErrorIsInsideTheBoundsAndFixesCalibrateItsConstruction) {
+  FusionParams p = testParams();
+  ScaleState prior;
+  const double shared = 2.0e-3, ballasted = 8.9e-3;
+  prior.covariance.setConstant(shared * shared);
+  prior.covariance(1, 1) += ballasted * ballasted;
+  auto made = NavigationFusion::create(p, prior);
+  ASSERT_TRUE(made.has_value());
+  NavigationFusion f = std::move(*made);
+  std::mt19937_64 rng(5);
+  const auto truth = timetableTruth(60 * 40);
+  CorrelatorModel m;
+  m.scale_error = 0.015;
+  auto obs = observe(truth, m, rng);
+  for (auto& o : obs) o.construction = 1;
+  const auto fixes = fixesFromTruth(0.0, {0.01, -0.01, 0.005, -0.005});
+  int outside = 0, valid = 0;
+  std::vector<FusedEstimate> out;
+  for (std::size_t i = 0; i < obs.size(); ++i) {
+    for (const auto& fix : fixes) {
+      const auto due = fix.t_ns + 2 * 16'666'667LL;
+      if (due <= obs[i].t_ns && (i == 0 || due > obs[i - 1].t_ns)) f.addFix(fix);
+    }
+    out.push_back(f.process(obs[i]));
+    const FusedEstimate& e = out.back();
+    if (!e.valid) continue;
+    ++valid;
+    const double s_true = e.chainage_absolute ? truth[i].s : truth[i].s - truth[0].s;
+    if (s_true < e.s_lower_m || s_true > e.s_upper_m) ++outside;
+  }
+  EXPECT_GT(valid, 2000);
+  EXPECT_EQ(outside, 0) << "the truth left the bounds";
+  EXPECT_EQ(f.counters().fixes_rejected, 0);
+  EXPECT_EQ(f.counters().fixes_accepted, 3);
+  const ScaleState learned = f.scaleState();
+  EXPECT_NEAR(learned.mean[1], 0.015, 3.0 * std::sqrt(learned.covariance(1, 1)));
+  EXPECT_LT(std::sqrt(learned.covariance(1, 1)), 0.25 * ballasted) << "the fixes taught it";
+  EXPECT_GT(learned.mean[1], 0.01);
+  EXPECT_LT(std::sqrt(learned.covariance(0, 0)), shared * 1.0001);
+  EXPECT_GT(std::sqrt(learned.covariance(0, 0)), 0.5 * shared)
+      << "flush keeps its own part: it was never run on";
+  EXPECT_EQ(out.back().construction, 1);
+  EXPECT_NEAR(out.back().scale_error, learned.mean[1], 1e-15);
+}
+
+TEST(Fusion, ScalePriorThatIsNotACovarianceIsRefused) {
+  ScaleState bad;
+  bad.covariance = Eigen::Matrix3d::Identity();
+  bad.covariance(0, 0) = -1e-6;
+  EXPECT_FALSE(NavigationFusion::create(testParams(), bad).has_value());
+  ScaleState nan;
+  nan.mean[2] = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(NavigationFusion::create(testParams(), nan).has_value());
+}
 }  // namespace
 }  // namespace trainmouse::fusion
