@@ -182,9 +182,11 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     auto& t = cfg.track_bed;
     const std::string c = m.choice("construction", {"auto", "flush", "ballasted", "slab"}, "auto");
     t.construction_auto = c == "auto";
-    if (!t.construction_auto) t.construction = *parseConstruction(c);
+    // choice() admits only the names parseConstruction knows.
+    t.construction = parseConstruction(c).value_or(t.construction);
     t.raised_construction =
-        *parseConstruction(m.choice("raised_construction", {"ballasted", "slab"}, "ballasted"));
+        parseConstruction(m.choice("raised_construction", {"ballasted", "slab"}, "ballasted"))
+            .value_or(t.raised_construction);
     t.gauge_sigma_m = m.number("gauge_sigma_m", t.gauge_sigma_m, Range::closed(0.0, 0.05));
     t.rail_edge_inset_m =
         m.number("rail_edge_inset_m", t.rail_edge_inset_m, Range::closed(-0.03, 0.03));

@@ -70,9 +70,9 @@ TrackOdometer::TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator,
       correlator_(std::move(correlator)),
       pose_estimator_(std::move(pose)),
       params_(config.mouse),
-      track_(config.track_bed) {
-  construction_ = track_.construction_auto ? track_.raised_construction : track_.construction;
-  keyframe_construction_ = construction_;
+      track_(config.track_bed),
+      construction_(track_.construction_auto ? track_.raised_construction : track_.construction),
+      keyframe_construction_(construction_) {
   top_.create(rectifier_.geometry().rows, rectifier_.geometry().cols, CV_32FC1);
 }
 
@@ -165,6 +165,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     last_t_ns_ = t_ns;
     keyframe_frame_ = frame;
     rectify(whole);
+    keyframe_pose_valid_ = e.pose.valid;
     if (!correlator_.setKeyframe(top_, Q, TemplatePlace::Middle))
       e.status = "too little texture";
     else
@@ -192,6 +193,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     last_shift_.setZero();
     keyframe_frame_ = frame;
     rectify(correlator_.templateArea(placeFor(last_v_)));
+    keyframe_pose_valid_ = e.pose.valid;
     e.keyframe_switched = correlator_.setKeyframe(top_, Q, placeFor(last_v_));
     if (e.keyframe_switched) ++counters_.keyframe_switches;
   }
@@ -220,6 +222,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
 
   double s_measured = 0.0;
   double var_shift = 0.0;
+  const bool shift_pose_valid = keyframe_pose_valid_;
   if (m.ok) {
     s_measured = keyframe_s_ + m.shift_m.x();
     // The shift's variance: the correlation's own, plus the rail pose's uncertainty moving
@@ -296,10 +299,15 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   e.var_s = keyframe_var_s_ + var_shift;
   e.var_v = 2.0 * var_shift / (dt * dt);
 
-  e.valid = m.ok && e.pose.valid && std::abs(e.v_mps) <= 1.2 * params_.max_speed_mps &&
-            std::isfinite(e.s_m) && std::isfinite(e.v_mps);
+  // A keyframe taken without the rail pose was mapped with the nominal mount: its shifts carry
+  // the body's pitch and heave of that moment, which nothing bounds.
+  e.valid = m.ok && e.pose.valid && shift_pose_valid &&
+            std::abs(e.v_mps) <= 1.2 * params_.max_speed_mps && std::isfinite(e.s_m) &&
+            std::isfinite(e.v_mps);
   if (m.ok && !e.pose.valid)
     e.status = "rail pose not found";
+  else if (m.ok && !shift_pose_valid)
+    e.status = "keyframe without rail pose";
   else if (!m.ok)
     e.status = m.reason;
   else if (!e.valid)
@@ -321,6 +329,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     last_shift_.setZero();
     keyframe_frame_ = frame;
     rectify(correlator_.templateArea(placeFor(e.v_mps)));
+    keyframe_pose_valid_ = e.pose.valid;
     if (correlator_.setKeyframe(top_, Q, placeFor(e.v_mps))) {
       e.keyframe_switched = true;
       ++counters_.keyframe_switches;

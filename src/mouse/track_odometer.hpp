@@ -94,6 +94,7 @@ class TrackOdometer {
   TrackConstruction keyframe_construction_ = TrackConstruction::ballasted;
   int construction_votes_ = 0;  // consecutive frames whose rails disagree with construction_
   bool construction_known_ = false;
+  bool keyframe_pose_valid_ = false;  // the keyframe was taken with a valid rail pose
   TrackConstruction updateConstruction(const TrackPose& pose);
   Mount bedMount(const Mount& rails, TrackConstruction c) const;
   OdometryCounters counters_;
