@@ -36,8 +36,12 @@ track:
   rail_edge_inset_m: 0.0   # the edge the rail fit finds on each head lies this far outward of
                            # the gauge face (measured 14 mm below the top): the bright top ends
                            # on the head's rounded corner (UIC 60: r 13 mm), m (-0.03 .. 0.03)
-  rail_edge_bias_sigma_m: 0.008  # its spread, 1 sigma: rounded corners, a bright running band
-                           # narrower than the head, rust or wet heads move the edge seen, m
+  rail_head_width_m: 0.072 # the rail head's width, m (UIC 60 / 60E1: 0.072, 54E1: 0.070;
+                           # 0.04 .. 0.1). A head the image shows narrower is a bright running
+                           # band between darker, rounded or rusty sides: the unit takes the
+                           # band's edges to lie inside the head by half the difference each
+  rail_edge_bias_sigma_m: 0.006  # what remains of the edge's offset, 1 sigma: a band off the
+                           # head's centre, rounded corners, rust, wet heads, m
 
 cameras:
   # The track camera: looks ahead and down at the track bed; the Train Mouse correlator and the

@@ -229,7 +229,7 @@ std::string replayCsvHeader() {
          "v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,"
          "var_yaw_rate,sfm_status,sfm_keyframe,sfm_features,sfm_kept,sfm_rejected,sfm_yaw_rad,"
          "sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px,"
-         "curvature_rate_1pm2,construction,bed_depth_m,raised_step,var_scale";
+         "curvature_rate_1pm2,construction,bed_depth_m,raised_step,var_scale,head_width_m";
 }
 
 std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
@@ -262,9 +262,10 @@ std::string replayCsvRow(const pipeline::NavigationStep::Output& out) {
       fmt::format(",{},{},{},{},{},{},{},{},{},{},{}", csvField(m.status), m.keyframe, m.features,
                   m.kept, m.rejected, value(m.yaw_rad), value(m.var_yaw), value(m.yaw_rate_rps),
                   value(m.pitch_rate_rps), value(m.roll_rate_rps), value(m.rms_px));
-  row += fmt::format(",{},{},{},{},{}", formatNumber(e.pose.curvature_rate_1pm2),
+  row += fmt::format(",{},{},{},{},{},{}", formatNumber(e.pose.curvature_rate_1pm2),
                      constructionName(e.construction), formatNumber(e.bed_depth_m),
-                     formatNumber(e.pose.raised_step), formatNumber(f.var_scale));
+                     formatNumber(e.pose.raised_step), formatNumber(f.var_scale),
+                     formatNumber(e.pose.head_width_m));
   return row;
 }
 

@@ -190,6 +190,8 @@ Config parseRoot(YamlMap& root, const std::string& source) {
     t.gauge_sigma_m = m.number("gauge_sigma_m", t.gauge_sigma_m, Range::closed(0.0, 0.05));
     t.rail_edge_inset_m =
         m.number("rail_edge_inset_m", t.rail_edge_inset_m, Range::closed(-0.03, 0.03));
+    t.rail_head_width_m =
+        m.number("rail_head_width_m", t.rail_head_width_m, Range::closed(0.04, 0.1));
     t.rail_edge_bias_sigma_m =
         m.number("rail_edge_bias_sigma_m", t.rail_edge_bias_sigma_m, Range::closed(0.0, 0.05));
     YamlMap depths = m.section("bed_depth");

@@ -149,7 +149,11 @@ struct TrackParams {
   // The edge the rail fit finds on each head lies this far outward of the gauge face (measured
   // 14 mm below the top): the bright top ends on the head's rounded corner (UIC 60: r 13 mm).
   double rail_edge_inset_m = 0.0;
-  double rail_edge_bias_sigma_m = 0.008;  // its spread: wear, rounding, running band, rust
+  // The rail head's width (UIC 60 / 60E1: 72 mm, 54E1: 70 mm). A head that the image shows
+  // narrower is a bright running band between darker, rounded or rusty sides: its edges lie
+  // inside the head by half the difference each, and the gauge the fit sees is that much wider.
+  double rail_head_width_m = 0.072;
+  double rail_edge_bias_sigma_m = 0.006;  // what remains: an off-centre band, rounding, rust
   const BedDepth& depthOf(TrackConstruction c) const { return depth[static_cast<std::size_t>(c)]; }
 };
 

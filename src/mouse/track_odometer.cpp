@@ -23,6 +23,7 @@ constexpr double kSlow_mps = 0.3;
 constexpr double kRaisedAbove = 0.7;
 constexpr double kFlushBelow = 0.5;
 constexpr int kConstructionFrames = 5;
+constexpr double kHeadWidthGain = 0.05;  // per valid frame: a mean over about 20 frames
 
 std::int64_t nowNs() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
@@ -72,7 +73,8 @@ TrackOdometer::TrackOdometer(Rectifier rectifier, KeyframeCorrelator correlator,
       params_(config.mouse),
       track_(config.track_bed),
       construction_(track_.construction_auto ? track_.raised_construction : track_.construction),
-      keyframe_construction_(construction_) {
+      keyframe_construction_(construction_),
+      gauge_fit_m_(config.track_gauge_m + 2.0 * config.track_bed.rail_edge_inset_m) {
   top_.create(rectifier_.geometry().rows, rectifier_.geometry().cols, CV_32FC1);
 }
 
@@ -82,6 +84,22 @@ Mount TrackOdometer::bedMount(const Mount& rails, TrackConstruction c) const {
   Mount m = rails;
   m.height_m += track_.depthOf(c).depth_m;
   return m;
+}
+
+void TrackOdometer::correctForHeadWidth(TrackPose& pose) {
+  if (!pose.valid) return;
+  // The head is a property of the rail, not of the frame: a slow mean, so that one frame's fit
+  // does not move the scale.
+  head_width_m_ = head_width_m_ > 0.0
+                      ? head_width_m_ + kHeadWidthGain * (pose.head_width_m - head_width_m_)
+                      : pose.head_width_m;
+  const double inset = 0.5 * std::max(0.0, track_.rail_head_width_m - head_width_m_);
+  // Every lateral distance of the fit, and so the camera's height, scales with the gauge it
+  // assumed between the edges it found.
+  const double seen = gauge_fit_m_ + 2.0 * inset;
+  pose.mount.height_m *= seen / gauge_fit_m_;
+  pose.height_var *= (seen / gauge_fit_m_) * (seen / gauge_fit_m_);
+  pose.pitch_height_cov *= seen / gauge_fit_m_;
 }
 
 TrackConstruction TrackOdometer::updateConstruction(const TrackPose& pose) {
@@ -128,6 +146,8 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
 
   e.pose = pose_estimator_.estimate(image);
   if (!e.pose.valid) ++counters_.pose_failures;
+  correctForHeadWidth(e.pose);
+  e.edge_inset_m = 0.5 * std::max(0.0, track_.rail_head_width_m - head_width_m_);
   e.construction_seen = e.pose.raised_step > kRaisedAbove;
   updateConstruction(e.pose);
   const std::int64_t t1 = nowNs();

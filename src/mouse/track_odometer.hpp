@@ -29,6 +29,7 @@ struct OdometryEstimate {
   double dx_px = 0.0;         // raw correlator shift since the keyframe, top-view pixels
   double dy_px = 0.0;
   double sigma_z = 0.0;
+  double edge_inset_m = 0.0;  // where the rail fit's edges lie outward of the gauge faces
   // The track under the view (TrackConstruction) and the depth of the bed the correlator tracks
   // below the rail plane, as used for the shifts against the current keyframe.
   TrackConstruction construction = TrackConstruction::ballasted;
@@ -95,6 +96,9 @@ class TrackOdometer {
   int construction_votes_ = 0;  // consecutive frames whose rails disagree with construction_
   bool construction_known_ = false;
   bool keyframe_pose_valid_ = false;  // the keyframe was taken with a valid rail pose
+  double head_width_m_ = 0.0;         // running mean of the fitted head width, 0: none yet
+  double gauge_fit_m_ = 1.435;        // the gauge the rail fit assumes between its edges
+  void correctForHeadWidth(TrackPose& pose);
   TrackConstruction updateConstruction(const TrackPose& pose);
   Mount bedMount(const Mount& rails, TrackConstruction c) const;
   OdometryCounters counters_;

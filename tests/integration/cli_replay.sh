@@ -50,7 +50,7 @@ check_accuracy() {
     }' "$1/groundtruth.csv" "$2"
 }
 
-header='t_ns,s_m,v_mps,heading_rad,yaw_rate_rps,var_s,var_v,var_heading,valid,standstill,mouse_dx_px,mouse_dy_px,sigma_z,frame,status,keyframe,keyframe_switched,gain,match_ratio,pitch_rad,height_m,lateral_m,curvature_1pm,rail_rms_px,rail_points,mouse_s_m,mouse_v_mps,mouse_valid,a_mps2,cov_sv,s_lower_m,s_upper_m,v_lower_mps,v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,var_yaw_rate,sfm_status,sfm_keyframe,sfm_features,sfm_kept,sfm_rejected,sfm_yaw_rad,sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px,curvature_rate_1pm2,construction,bed_depth_m,raised_step,var_scale'
+header='t_ns,s_m,v_mps,heading_rad,yaw_rate_rps,var_s,var_v,var_heading,valid,standstill,mouse_dx_px,mouse_dy_px,sigma_z,frame,status,keyframe,keyframe_switched,gain,match_ratio,pitch_rad,height_m,lateral_m,curvature_1pm,rail_rms_px,rail_points,mouse_s_m,mouse_v_mps,mouse_valid,a_mps2,cov_sv,s_lower_m,s_upper_m,v_lower_mps,v_upper_mps,chainage_absolute,direction,state,degraded_reasons,motion_start,scale_error,var_yaw_rate,sfm_status,sfm_keyframe,sfm_features,sfm_kept,sfm_rejected,sfm_yaw_rad,sfm_var_yaw,sfm_yaw_rate_rps,sfm_pitch_rate_rps,sfm_roll_rate_rps,sfm_rms_px,curvature_rate_1pm2,construction,bed_depth_m,raised_step,var_scale,head_width_m'
 py=/usr/bin/python3
 have_canmatrix=0
 if "$py" -c 'import canmatrix.formats' >/dev/null 2>&1; then have_canmatrix=1; else
