@@ -592,11 +592,12 @@ std::string formatReplaySummary(const ReplaySummary& s) {
 Expected<std::string> writeLearnedScale(const Config& config, const pipeline::NavigationStep& step,
                                         const std::filesystem::path& file, double distance_m) {
   const auto& counters = step.fusion().counters();
-  if (counters.fixes_accepted < 2)
-    return fail(
-        fmt::format("scale calibration not written to {}: {} fix(es) accepted, two or more "
-                    "are needed to learn the scale",
-                    file.string(), counters.fixes_accepted));
+  // The first fix starts the chainage offset; only the ones after it (counted as accepted) can
+  // tell the scale.
+  if (counters.fixes_accepted < 1)
+    return fail(fmt::format("scale calibration not written to {}: {} fix(es) updated the filter "
+                            "after the first; two or more fixes are needed to learn the scale",
+                            file.string(), counters.fixes_accepted));
   const fusion::ScaleState learned = step.fusion().scaleState();
   fusion::ScaleCalibration cal;
   cal.scale_error = learned.mean;
@@ -607,7 +608,7 @@ Expected<std::string> writeLearnedScale(const Config& config, const pipeline::Na
                            .count();
   cal.camera_fingerprint = fusion::cameraFingerprint(config.track.model);
   cal.distance_m = distance_m;
-  cal.fixes = static_cast<int>(counters.fixes_accepted);
+  cal.fixes = static_cast<int>(counters.fixes_accepted) + 1;
   if (auto w = fusion::writeScaleCalibration(file, cal); !w) return std::unexpected(w.error());
   return fmt::format(
       "scale calibration written to {}: flush {:+.6f} +- {:.6f}, ballasted "

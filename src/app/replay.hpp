@@ -32,7 +32,7 @@ struct ReplayOptions {
 };
 
 // Writes what the step's fusion learned of the distance scale to `file` (atomically), when at
-// least two fixes were accepted (one fix gives the offset, not the scale). Returns a message
+// least two fixes were used (the first gives the offset, not the scale). Returns a message
 // for the log either way.
 Expected<std::string> writeLearnedScale(const Config& config, const pipeline::NavigationStep& step,
                                         const std::filesystem::path& file, double distance_m);

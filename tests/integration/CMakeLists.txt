@@ -78,3 +78,11 @@ add_test(NAME cli_recording
           ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
 set_tests_properties(cli_recording PROPERTIES LABELS integration TIMEOUT 300
   FIXTURES_REQUIRED sequences COST 800)
+
+# calibrate: the unit's scale calibration written from fixes, read at start, a corrupt or foreign
+# file ignored with a warning (docs/calibration-file.md).
+add_test(NAME cli_calibrate
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_calibrate.sh $<TARGET_FILE:trainmouse>
+          ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
+set_tests_properties(cli_calibrate PROPERTIES LABELS integration TIMEOUT 300
+  FIXTURES_REQUIRED sequences COST 60)
