@@ -20,13 +20,15 @@ config=$here/tests/integration/small-camera.yaml
 mkdir -p "$out"
 shared=$here/../shared/data/ambientcg-via-convert_bim_to_pcd/textures
 
-# name | generator | arguments
+# name | generator | arguments. Speed changes stay within what a train does (about 1.8 m/s^2
+# over the 1.5 s of 90 frames): the fusion's motion model is a train's, and a cell that asks for
+# 1.7 g tests a vehicle the unit is not made for.
 cells=(
   "rc-ballasted-0.20|raycast|--track ballasted --crib-depth 0.20 --profile cruise --speed-kmh 95 --seed 3"
   "rc-flush-paving|raycast|--track flush --profile cruise --speed-kmh 95 --seed 4"
-  "rc-ballasted-0.17-photo-accel|raycast|--track ballasted --crib-depth 0.17 --profile accel --v0-kmh 30 --v1-kmh 120 --seed 5 @TEXTURE@"
+  "rc-ballasted-0.17-photo-accel|raycast|--track ballasted --crib-depth 0.17 --profile accel --v0-kmh 60 --v1-kmh 70 --seed 5 @TEXTURE@"
   "rc-slab-0.17|raycast|--track slab --slab-depth 0.17 --profile cruise --speed-kmh 80 --seed 6"
-  "rc-ballasted-wander-noblur|raycast|--track ballasted --crib-depth 0.22 --gauge-wander-mm 1.5 --gauge-offset-mm 3 --no-motion-blur --ss 1 --profile brake --v0-kmh 150 --v1-kmh 60 --seed 7"
+  "rc-ballasted-wander-noblur|raycast|--track ballasted --crib-depth 0.22 --gauge-wander-mm 1.5 --gauge-offset-mm 3 --no-motion-blur --ss 1 --profile brake --v0-kmh 110 --v1-kmh 100 --seed 7"
   "sim-cruise-80|sim|--scenario cruise-80"
   "sim-tunnel-100-slab|sim|--scenario tunnel-100"
   "sim-curve-r800|sim|--scenario curve-r800 --start 8"
