@@ -595,9 +595,10 @@ Expected<std::string> writeLearnedScale(const Config& config, const pipeline::Na
   // The first fix starts the chainage offset; only the ones after it (counted as accepted) can
   // tell the scale.
   if (counters.fixes_accepted < 1)
-    return fail(fmt::format("scale calibration not written to {}: {} fix(es) updated the filter "
-                            "after the first; two or more fixes are needed to learn the scale",
-                            file.string(), counters.fixes_accepted));
+    return fail(
+        fmt::format("scale calibration not written to {}: {} fix(es) updated the filter "
+                    "after the first; two or more fixes are needed to learn the scale",
+                    file.string(), counters.fixes_accepted));
   const fusion::ScaleState learned = step.fusion().scaleState();
   fusion::ScaleCalibration cal;
   cal.scale_error = learned.mean;
