@@ -86,3 +86,9 @@ add_test(NAME cli_calibrate
           ${PROJECT_SOURCE_DIR} ${TRAINMOUSE_TEST_SEQUENCES})
 set_tests_properties(cli_calibrate PROPERTIES LABELS integration TIMEOUT 300
   FIXTURES_REQUIRED sequences COST 60)
+
+# The real-track bench's scorer (independent of the replay's own summary) on hand-made runs with
+# known answers.
+add_test(NAME score_replay_selftest
+  COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tests/bench/score_replay.py --selftest)
+set_tests_properties(score_replay_selftest PROPERTIES LABELS integration TIMEOUT 60)
