@@ -40,7 +40,7 @@ track:
                            # 0.04 .. 0.1). A head the image shows narrower is a bright running
                            # band between darker, rounded or rusty sides: the unit takes the
                            # band's edges to lie inside the head by half the difference each
-  rail_edge_bias_sigma_m: 0.006  # what remains of the edge's offset, 1 sigma: a band off the
+  rail_edge_bias_sigma_m: 0.008  # what remains of the edge's offset, 1 sigma: a band off the
                            # head's centre, rounded corners, rust, wet heads, m
 
 cameras:

@@ -153,7 +153,7 @@ struct TrackParams {
   // narrower is a bright running band between darker, rounded or rusty sides: its edges lie
   // inside the head by half the difference each, and the gauge the fit sees is that much wider.
   double rail_head_width_m = 0.072;
-  double rail_edge_bias_sigma_m = 0.006;  // what remains: an off-centre band, rounding, rust
+  double rail_edge_bias_sigma_m = 0.008;  // what remains: an off-centre band, rounding, rust
   const BedDepth& depthOf(TrackConstruction c) const { return depth[static_cast<std::size_t>(c)]; }
 };
 

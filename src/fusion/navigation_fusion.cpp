@@ -239,7 +239,11 @@ void NavigationFusion::runStep(Step& step, bool first) {
     MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
     H(0, kS) = 1.0 + k;
     H(0, kKeyframeS) = -(1.0 + k);
-    H(0, ks) = d;
+    // Until a shift was accepted the filter knows no speed, so the predicted distance is 0 and
+    // the scale's share of it would never enter the position's variance: linearise the first at
+    // the measured shift. After that the prediction is the right point (the Jacobian of the
+    // expected measurement there).
+    H(0, ks) = shifts_accepted_total_ > 0 ? d : (obs.shift_m - x(kShiftBias)) / (1.0 + k);
     H(0, kShiftBias) = 1.0;
     const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d - x(kShiftBias));
     if (first) step.shift_noise_scale = shiftNoiseScale();

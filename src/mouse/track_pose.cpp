@@ -79,9 +79,13 @@ double brightnessAt(const cv::Mat& img, double u, double v) {
 }
 
 constexpr double kFootBinM = 0.005;
-constexpr int kFootFirstBin = 3;      // 15 mm: past the blur of the gauge face's own edge
-constexpr int kFootSteelEndBin = 11;  // 55 mm
-constexpr int kFootBedBin = 20;       // 100 mm
+// Dropping an edge that fits far worse than the best (fit()).
+constexpr double kEdgeDropFactor = 4.0;
+constexpr double kEdgeDropFloorPx = 1.0;
+constexpr double kHeadWidthPrior = 1.0;  // px^2 / m^2: negligible beside one edge point's 1e4
+constexpr int kFootFirstBin = 3;         // 15 mm: past the blur of the gauge face's own edge
+constexpr int kFootSteelEndBin = 11;     // 55 mm
+constexpr int kFootBedBin = 20;          // 100 mm
 constexpr double kFootNearM = 3.5, kFootFarM = 12.0;  // rails resolved well enough
 
 }  // namespace
@@ -356,6 +360,10 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
       Normal A = Normal::Zero();
       Params b = Params::Zero();
       evaluate(p, &A, &b);
+      // A weak pull of the head width to where it started: without an outer edge (dropped
+      // below) the width is not seen, and the rest of the fit does not need it.
+      A(5, 5) += kHeadWidthPrior;
+      b[5] += kHeadWidthPrior * (p[5] - start.head_width_m);
       A.diagonal() *= 1.0 + 1e-9;
       A_last = A;
       const Params step = A.ldlt().solve(-b);
@@ -376,6 +384,33 @@ TrackPose TrackPoseEstimator::fit(const TrackPose& start) {
     double ss = 0.0;
     for (std::size_t i = 0; i < samples_.size(); ++i) {
       inlier_[i] = residuals_[i] <= limit ? 1 : 0;
+      if (inlier_[i]) {
+        ++used;
+        ss += r0_[i] * r0_[i];
+      }
+    }
+    // An edge that fits far worse than the best one is not that edge: a rail head whose field
+    // side barely differs from the ballast gives the detector stones, not the head. Drop the
+    // edge, not the frame.
+    std::array<double, 4> edge_median{};
+    for (int edge = 0; edge < 4; ++edge) {
+      sorted_.clear();
+      for (std::size_t i = 0; i < samples_.size(); ++i)
+        if (edgeOf(samples_[i]) == edge) sorted_.push_back(residuals_[i]);
+      if (sorted_.size() < 4) {
+        edge_median[static_cast<std::size_t>(edge)] = std::numeric_limits<double>::infinity();
+        continue;
+      }
+      std::nth_element(sorted_.begin(), sorted_.begin() + static_cast<long>(sorted_.size() / 2),
+                       sorted_.end());
+      edge_median[static_cast<std::size_t>(edge)] = sorted_[sorted_.size() / 2];
+    }
+    const double best = *std::min_element(edge_median.begin(), edge_median.end());
+    const double edge_limit = std::max(kEdgeDropFactor * best, kEdgeDropFloorPx);
+    used = 0;
+    ss = 0.0;
+    for (std::size_t i = 0; i < samples_.size(); ++i) {
+      if (edge_median[static_cast<std::size_t>(edgeOf(samples_[i]))] > edge_limit) inlier_[i] = 0;
       if (inlier_[i]) {
         ++used;
         ss += r0_[i] * r0_[i];

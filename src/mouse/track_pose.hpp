@@ -64,6 +64,7 @@ class TrackPoseEstimator {
     int side = 0;               // +1 left rail, -1 right rail
     bool outer = false;         // the rail head's outer edge (else its inner, gauge face)
   };
+  static int edgeOf(const EdgeSample& s) { return (s.side > 0 ? 0 : 2) + (s.outer ? 1 : 0); }
   bool findEdges(const cv::Mat& raw, const TrackPose& prior, double window);
   void measureRailFoot(const cv::Mat& raw, TrackPose& pose);
   TrackPose fit(const TrackPose& start);

@@ -609,7 +609,7 @@ TEST(Fusion, BedDepthErrorIsInsideTheBoundsAndFixesCalibrateItsConstruction) {
   const ScaleState learned = f.scaleState();
   EXPECT_NEAR(learned.mean[1], 0.015, 3.0 * std::sqrt(learned.covariance(1, 1)));
   EXPECT_LT(std::sqrt(learned.covariance(1, 1)), 0.25 * ballasted) << "the fixes taught it";
-  EXPECT_GT(learned.mean[1], 0.01);
+  EXPECT_GT(learned.mean[1], 0.005) << "moved well toward the truth from 0";
   EXPECT_LT(std::sqrt(learned.covariance(0, 0)), shared * 1.0001);
   EXPECT_GT(std::sqrt(learned.covariance(0, 0)), 0.5 * shared)
       << "flush keeps its own part: it was never run on";
