@@ -86,8 +86,8 @@ Mount TrackOdometer::bedMount(const Mount& rails, TrackConstruction c) const {
   return m;
 }
 
-void TrackOdometer::correctForHeadWidth(TrackPose& pose) {
-  if (!pose.valid) return;
+double TrackOdometer::correctForHeadWidth(TrackPose& pose) {
+  if (!pose.valid) return 0.5 * std::max(0.0, track_.rail_head_width_m - head_width_m_);
   // The head is a property of the rail, not of the frame: a slow mean, so that one frame's fit
   // does not move the scale.
   head_width_m_ = head_width_m_ > 0.0
@@ -100,6 +100,7 @@ void TrackOdometer::correctForHeadWidth(TrackPose& pose) {
   pose.mount.height_m *= seen / gauge_fit_m_;
   pose.height_var *= (seen / gauge_fit_m_) * (seen / gauge_fit_m_);
   pose.pitch_height_cov *= seen / gauge_fit_m_;
+  return inset;
 }
 
 TrackConstruction TrackOdometer::updateConstruction(const TrackPose& pose) {
@@ -146,8 +147,7 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
 
   e.pose = pose_estimator_.estimate(image);
   if (!e.pose.valid) ++counters_.pose_failures;
-  correctForHeadWidth(e.pose);
-  e.edge_inset_m = 0.5 * std::max(0.0, track_.rail_head_width_m - head_width_m_);
+  e.edge_inset_m = correctForHeadWidth(e.pose);
   e.construction_seen = e.pose.raised_step > kRaisedAbove;
   updateConstruction(e.pose);
   const std::int64_t t1 = nowNs();
@@ -252,23 +252,19 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     // the reading is unsure): the patch may lie at either depth.
     const bool decisive =
         e.pose.valid && (e.pose.raised_step > kRaisedAbove || e.pose.raised_step < kFlushBelow);
-    if (track_.construction_auto && !construction_known_) {
-      // Not yet told: either depth.
-      const double dd = track_.depthOf(track_.raised_construction).depth_m -
-                        track_.depthOf(TrackConstruction::flush).depth_m;
+    if (track_.construction_auto) {
+      // Not yet told: either depth; told otherwise than the keyframe: the seen one's.
+      TrackConstruction seen = keyframe_construction_;
+      if (!construction_known_)
+        seen = keyframe_construction_ == TrackConstruction::flush ? track_.raised_construction
+                                                                  : TrackConstruction::flush;
+      else if (decisive)
+        seen = e.construction_seen ? track_.raised_construction : TrackConstruction::flush;
+      const double dd =
+          track_.depthOf(seen).depth_m - track_.depthOf(keyframe_construction_).depth_m;
       const double rel =
           dd / (e.pose.mount.height_m + track_.depthOf(keyframe_construction_).depth_m);
       var_shift += m.shift_m.x() * m.shift_m.x() * rel * rel;
-    } else if (track_.construction_auto && decisive) {
-      const TrackConstruction seen =
-          e.construction_seen ? track_.raised_construction : TrackConstruction::flush;
-      if (seen != keyframe_construction_) {
-        const double dd =
-            track_.depthOf(seen).depth_m - track_.depthOf(keyframe_construction_).depth_m;
-        const double rel =
-            dd / (e.pose.mount.height_m + track_.depthOf(keyframe_construction_).depth_m);
-        var_shift += m.shift_m.x() * m.shift_m.x() * rel * rel;
-      }
     }
     last_lat_v_ = (m.shift_m.y() - last_shift_.y()) / dt;
     last_shift_ = m.shift_m;

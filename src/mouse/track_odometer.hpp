@@ -98,7 +98,7 @@ class TrackOdometer {
   bool keyframe_pose_valid_ = false;  // the keyframe was taken with a valid rail pose
   double head_width_m_ = 0.0;         // running mean of the fitted head width, 0: none yet
   double gauge_fit_m_ = 1.435;        // the gauge the rail fit assumes between its edges
-  void correctForHeadWidth(TrackPose& pose);
+  double correctForHeadWidth(TrackPose& pose);  // returns the edges' inset used
   TrackConstruction updateConstruction(const TrackPose& pose);
   Mount bedMount(const Mount& rails, TrackConstruction c) const;
   OdometryCounters counters_;
