@@ -61,6 +61,15 @@ struct SimulateOptions {
   bool tags = false;
   sim::TagPlacement tag_placement;
   bool no_poles = false;
+  // The track bed (drivers/camera/sim/scenario.hpp TrackDesign; docs/simulator.md).
+  std::string track;
+  std::optional<double> crib_depth;
+  std::optional<double> slab_depth;
+  std::optional<double> relief;
+  std::optional<double> gauge_wander_mm;
+  std::optional<double> gauge_correlation;
+  std::optional<double> gauge_widening_mm;
+  std::string rail_wear;
 };
 
 int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
@@ -83,9 +92,35 @@ int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
     std::fprintf(stderr, "trainmouse simulate: --scenario: %s\n", scenario.error().message.c_str());
     return kExitBadInput;
   }
-  sim::ScenarioOverrides ov{o.duration,         o.start,     o.frames, o.speed,
-                            o.drop_probability, std::nullopt};
+  sim::ScenarioOverrides ov;
+  ov.duration_s = o.duration;
+  ov.start_s = o.start;
+  ov.frames = o.frames;
+  ov.speed_kmh = o.speed;
+  ov.drop_probability = o.drop_probability;
   if (o.structure || o.no_structure) ov.structure = o.structure;
+  if (!o.track.empty()) {
+    auto c = sim::parseConstruction(o.track);
+    if (!c) {
+      std::fprintf(stderr, "trainmouse simulate: --track: %s\n", c.error().message.c_str());
+      return kExitBadInput;
+    }
+    ov.construction = *c;
+  }
+  if (!o.rail_wear.empty()) {
+    auto w = sim::parseRailWear(o.rail_wear);
+    if (!w) {
+      std::fprintf(stderr, "trainmouse simulate: --rail-wear: %s\n", w.error().message.c_str());
+      return kExitBadInput;
+    }
+    ov.rail_wear = *w;
+  }
+  ov.crib_depth_m = o.crib_depth;
+  ov.slab_depth_m = o.slab_depth;
+  ov.relief_m = o.relief;
+  ov.gauge_wander_mm = o.gauge_wander_mm;
+  ov.gauge_correlation_m = o.gauge_correlation;
+  ov.gauge_widening_mm = o.gauge_widening_mm;
   if (auto r = sim::applyOverrides(*scenario, ov, cfg->track.rate_hz); !r) {
     std::fprintf(stderr, "trainmouse simulate: %s\n", r.error().message.c_str());
     return kExitBadInput;
@@ -105,6 +140,19 @@ int runSimulate(const GlobalOptions& g, const SimulateOptions& o) {
   }
   log->info("rendering scenario {} from {:.3f} s to {:.3f} s into {} with seed {}", scenario->name,
             scenario->start_s, scenario->duration_s, o.out, o.seed);
+  {
+    const sim::TrackDesign& t = scenario->track;
+    std::string sections;
+    for (const auto& sec : t.sections)
+      sections += fmt::format(", {} from {} to {} m", sim::constructionName(sec.construction),
+                              sec.start_s, sec.end_s);
+    log->info(
+        "track: {}{}; crib depth {} m, slab depth {} m, relief {} m, gauge wander {} mm rms "
+        "over {} m, widening {} mm, rails {}",
+        sim::constructionName(t.construction), sections, t.crib_depth_m, t.slab_depth_m, t.relief_m,
+        t.gauge_wander_mm, t.gauge_correlation_m, t.gauge_widening_mm,
+        sim::railWearName(t.rail_wear));
+  }
   auto progress = [&](std::int64_t done, std::int64_t total) {
     if (!o.quiet && (done % 60 == 0 || done == total)) log->info("frame {}/{}", done, total);
   };
@@ -205,6 +253,26 @@ static int runCommandLine(int argc, char** argv) {
       "--structure", so.structure,
       "static structure beside the line (poles, noise walls, slopes, buildings)");
   simulate->add_flag("--no-structure", so.no_structure, "no static structure")->excludes(structure);
+  simulate->add_option("--track", so.track,
+                       "track construction for the whole run: flush | ballasted | slab "
+                       "(default: the scenario's)");
+  simulate->add_option("--crib-depth", so.crib_depth,
+                       "mean crib/shoulder ballast surface below the rail plane, m (0.182 .. 0.40; "
+                       "default 0.20)");
+  simulate->add_option("--slab-depth", so.slab_depth,
+                       "slab surface below the rail plane, m (0.10 .. 0.40; default 0.17)");
+  simulate->add_option("--relief", so.relief,
+                       "ballast stone relief, highest top above deepest gap, m (0 .. 0.06; "
+                       "default 0.03)");
+  simulate->add_option(
+      "--gauge-wander-mm", so.gauge_wander_mm,
+      "rms of the gauge's wander about the nominal one, mm (0 .. 10; default 1.5)");
+  simulate->add_option("--gauge-correlation", so.gauge_correlation,
+                       "correlation length of the gauge's wander, m (0.5 .. 1000; default 10)");
+  simulate->add_option("--gauge-widening-mm", so.gauge_widening_mm,
+                       "gauge widening on the arcs of curves, mm (0 .. 30; default 0)");
+  simulate->add_option("--rail-wear", so.rail_wear,
+                       "rail heads: new | worn | rusty (default: the scenario's, worn)");
   simulate->add_flag("--list", so.list, "list the scenarios");
   simulate->add_flag("-q,--quiet", so.quiet, "no progress messages");
   simulate->add_flag("--tags", so.tags,

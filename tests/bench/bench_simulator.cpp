@@ -1,5 +1,7 @@
 // Render speed of the simulator: frames per second of the track camera at full size, per
-// thread count, and the cost of the parts (ballast texture, radiance, sensor, PNG writing).
+// thread count and per track construction (flush: the planar path; ballasted and slab: the 3-D
+// bed), and the cost of the parts (ballast texture, track bed set-up, radiance, sensor, PNG
+// writing).
 #include <benchmark/benchmark.h>
 
 #include <opencv2/imgcodecs.hpp>
@@ -41,6 +43,39 @@ void BM_RenderTrackFrame(benchmark::State& state) {
   state.counters["threads"] = static_cast<double>(state.range(0));
 }
 BENCHMARK(BM_RenderTrackFrame)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// cruise-80 from 2 s (past its level crossing) on two threads, the whole run of one construction.
+void BM_RenderTrackBed(benchmark::State& state) {
+  const Config cfg = benchConfig(2);
+  auto scenario = sim::builtinScenario("cruise-80");
+  sim::ScenarioOverrides o;
+  o.construction = static_cast<sim::Construction>(state.range(0));
+  if (!sim::applyOverrides(*scenario, o, cfg.track.rate_hz)) throw std::runtime_error("override");
+  auto sim = sim::TrackSimulation::create(cfg, *scenario, {});
+  cv::Mat image;
+  std::int64_t k = 120;
+  for (auto _ : state) {
+    (*sim)->render(k++, image);
+    benchmark::DoNotOptimize(image.data);
+  }
+  state.counters["frames_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations()), benchmark::Counter::kIsRate);
+  state.SetLabel(sim::constructionName(o.construction.value()));
+}
+BENCHMARK(BM_RenderTrackBed)->Arg(0)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// What a ballasted bed costs to set up: the relief-shaded texture and the relief's levels.
+void BM_TrackBedSetUp(benchmark::State& state) {
+  cv::Mat relief;
+  const cv::Mat texture = sim::makeProceduralBallast(1, 1024, 0.002, &relief);
+  sim::TrackBedParams p;
+  p.design.construction = static_cast<sim::Construction>(state.range(0));
+  for (auto _ : state) {
+    const sim::TrackBed bed(texture, 1, p, relief);
+    benchmark::DoNotOptimize(&bed);
+  }
+}
+BENCHMARK(BM_TrackBedSetUp)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond);
 
 void BM_SensorModel(benchmark::State& state) {
   const Config cfg = benchConfig(1);

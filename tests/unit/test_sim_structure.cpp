@@ -331,7 +331,9 @@ std::uint64_t pixelHash(const cv::Mat& m) {
 
 TEST(SimStructureRegression, ScenariosWithoutStructureRenderAsBefore) {
   // Hashes of the PNGs that `trainmouse -c small.yaml simulate` wrote before structure existed
-  // (commit 773bb58), with this config: cruise-80 frames 0-2, occlusion-80 frames 540-541.
+  // (commit 773bb58), with this config: cruise-80 frames 0-2, occlusion-80 frames 540-541. The
+  // bed was flat then: on flush track (`--track flush`), with new rails and no gauge wander, the
+  // 3-D bed's renderer takes the planar path and writes the same bytes.
   auto cfg = parseConfig(
       "cameras:\n  track:\n    width: 320\n    height: 256\n    bit_depth: 10\n"
       "    K: [350, 0, 159.5, 0, 350, 127.5, 0, 0, 1]\n"
@@ -347,6 +349,11 @@ TEST(SimStructureRegression, ScenariosWithoutStructureRenderAsBefore) {
       {"occlusion-80", 541, 0xfc38a24efc0e32d5ULL}};
   for (const auto& [name, frame, hash] : expected) {
     auto scenario = *sim::builtinScenario(name);
+    sim::ScenarioOverrides flat;
+    flat.construction = sim::Construction::flush;
+    flat.rail_wear = sim::RailWear::new_rail;
+    flat.gauge_wander_mm = 0.0;
+    ASSERT_TRUE(sim::applyOverrides(scenario, flat, 60.0));
     EXPECT_FALSE(scenario.structure.enabled);
     auto sim = sim::TrackSimulation::create(*cfg, scenario, {});
     ASSERT_TRUE(sim);
@@ -378,6 +385,38 @@ TEST(SimStructureScenario, StructureOverrideSwitchesItOnAndOff) {
       al.toTrack(w.x(), w.y(), p.s_m, ss, d);
       EXPECT_GE(std::abs(d), 3.5 - 1e-6) << sim::structureKindName(p.kind) << " at " << p.s_m;
     }
+}
+
+}  // namespace
+
+namespace {
+
+TEST(SimStructureScenario, StructureReachesDownIntoTheBed) {
+  // On a bed below the rail plane the patches reach down to it (nothing floats over the
+  // ballast), their feet extended in their own planes; their texture above the rail plane is
+  // the same.
+  const auto c = *sim::builtinScenario("curve-r800");
+  const sim::Alignment al(c.curves, -100.0, 1200.0);
+  const auto plain = sim::buildStructure(c.structure, al, -100.0, 1200.0, 1);
+  const auto deep = sim::buildStructure(c.structure, al, -100.0, 1200.0, 1, 0.25);
+  ASSERT_EQ(plain.size(), deep.size());
+  ASSERT_GT(plain.size(), 50u);
+  for (std::size_t i = 0; i < plain.size(); ++i) {
+    double low_plain = 1e9, low_deep = 1e9;
+    for (int k = 0; k < 4; ++k) {
+      low_plain = std::min(low_plain, plain[i].corner(k).z());
+      low_deep = std::min(low_deep, deep[i].corner(k).z());
+    }
+    EXPECT_NEAR(low_plain, 0.0, 1e-9) << sim::structureKindName(plain[i].kind);
+    EXPECT_NEAR(low_deep, -0.25, 1e-9) << sim::structureKindName(plain[i].kind);
+    EXPECT_EQ((plain[i].origin - deep[i].origin).norm(), 0.0);
+    // The middle of the part above the rail plane: the same point, the same reflectance.
+    Eigen::Vector2d mid(0.0, 0.0);
+    for (const auto& q : plain[i].outline) mid += 0.25 * q;
+    EXPECT_TRUE(deep[i].inside(mid.x(), mid.y()));
+    EXPECT_EQ(sim::structureReflectance(plain[i], mid.x(), mid.y()),
+              sim::structureReflectance(deep[i], mid.x(), mid.y()));
+  }
 }
 
 }  // namespace

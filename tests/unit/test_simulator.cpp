@@ -3,11 +3,14 @@
 // rays backwards through its own corner table), and its output for determinism and validity.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
+#include <tuple>
 
 #include "camera/sim/simulator.hpp"
 #include "core/config.hpp"
@@ -30,11 +33,13 @@ Config smallConfig(int width, int height, double f) {
   return cfg;
 }
 
+// At rest on flush track (the bed in the rail plane), for the planar geometry tests.
 sim::Scenario standstill(double seconds = 1.0) {
   sim::Scenario s;
   s.name = "test-standstill";
   s.duration_s = seconds;
   s.drop_probability = 0.0;
+  s.track.construction = sim::Construction::flush;
   return s;
 }
 
@@ -377,6 +382,302 @@ TEST_F(SimulatorOutput, EveryScenarioRenders) {
     auto summary = sim::simulate(cfg, s, {}, root_ / name);
     ASSERT_TRUE(summary) << name << ": " << summary.error().message;
     EXPECT_GE(summary->frames_written, 1) << name;
+  }
+}
+
+// ---- The 3-D track bed (docs/simulator.md) ----
+
+// At rest on straight track of one construction, without gauge wander, new rails.
+sim::Scenario restOn(sim::Construction c) {
+  sim::Scenario s = standstill();
+  s.track.construction = c;
+  s.track.gauge_wander_mm = 0.0;
+  s.track.rail_wear = sim::RailWear::new_rail;
+  return s;
+}
+
+// A grey texture without grain or relief: every surface shows its material's reflectance.
+sim::TrackSimulationOptions flatGrey() {
+  sim::TrackSimulationOptions o;
+  o.texture_image = cv::Mat(256, 256, CV_32FC1, cv::Scalar(0.5));
+  o.suspension = false;
+  o.noise = false;
+  return o;
+}
+
+// Image column where the line of points (s, d, z) of the vehicle frame (s along it) crosses the
+// image row v (forward projection; the row falls as s grows).
+double columnAtRow(const CameraModel& cam, double d, double z, double v) {
+  const Eigen::Matrix3d R = cameraToVehicle(cam.mount);
+  const Eigen::Vector3d C = cameraCentreInVehicle(cam.mount);
+  const auto project = [&](double s) {
+    return projectToPixel(cam, R.transpose() * (Eigen::Vector3d(s, d, z) - C));
+  };
+  double lo = 2.0, hi = 60.0;
+  for (int it = 0; it < 100; ++it) {
+    const double mid = 0.5 * (lo + hi);
+    (project(mid).y() > v ? lo : hi) = mid;
+  }
+  return project(0.5 * (lo + hi)).x();
+}
+
+TEST(SimulatorBed, RaisedRailsShowTheirGaugeSideWhereTheGeometrySays) {
+  // The right rail seen from the track's centre: between the head's inner top edge (in the rail
+  // plane) and the foot's inner edge (0.16 m below it, 39 mm further in) the camera sees the
+  // rail's gauge side (head face, web, foot: steel, 0.30 on the foot's top, 0.09 on vertical
+  // faces) on ballasted track, and the bed (ballast 0.5, sleepers 0.62) on flush track.
+  const Config cfg = smallConfig(640, 512, 700.0);
+  const CameraModel& cam = cfg.track.model;
+  const double g = cfg.track_gauge_m;
+  const double head_edge = -0.5 * g, foot_edge = -0.5 * g - 0.036 + 0.075;
+  const double foot_top = -(0.172 - 0.0115);
+  std::map<sim::Construction, cv::Mat> radiance;
+  for (const auto c : {sim::Construction::flush, sim::Construction::ballasted}) {
+    auto sim = sim::TrackSimulation::create(cfg, restOn(c), flatGrey());
+    ASSERT_TRUE(sim) << sim.error().message;
+    (*sim)->renderRadiance(0, radiance[c]);
+  }
+  int steel = 0, rows = 0;
+  for (int v = 330; v < 500; v += 17) {
+    const double u_head = columnAtRow(cam, head_edge, 0.0, v);
+    const double u_foot = columnAtRow(cam, foot_edge, foot_top, v);
+    ASSERT_LT(u_foot, u_head - 2.0) << "row " << v << ": the band is wide enough to test";
+    // Pixels wholly inside the band (its edges are straight over a pixel).
+    for (int u = static_cast<int>(std::ceil(u_foot + 0.5)); u + 0.5 <= u_head; ++u) {
+      const float raised = radiance[sim::Construction::ballasted].at<float>(v, u);
+      const float flush = radiance[sim::Construction::flush].at<float>(v, u);
+      EXPECT_LT(raised, 0.35f) << "ballasted, pixel " << u << "," << v << ": steel";
+      EXPECT_GT(flush, 0.45f) << "flush, pixel " << u << "," << v << ": the bed";
+      ++steel;
+    }
+    // The head's top is in the rail plane on both: new rail, 0.86, 4 mm inside its edges.
+    const double u_top = 0.5 * (columnAtRow(cam, head_edge - 0.004, 0.0, v) +
+                                columnAtRow(cam, head_edge - 0.068, 0.0, v));
+    const int ut = static_cast<int>(std::lround(u_top));
+    EXPECT_NEAR(radiance[sim::Construction::ballasted].at<float>(v, ut), 0.86f, 0.02f) << v;
+    EXPECT_NEAR(radiance[sim::Construction::flush].at<float>(v, ut), 0.86f, 0.02f) << v;
+    ++rows;
+  }
+  EXPECT_GE(rows, 10);
+  EXPECT_GE(steel, 3 * rows) << "at least three pixels a row on the rail's gauge side";
+}
+
+TEST(SimulatorBed, RaysMeetTheBedAtItsDepths) {
+  // One ray at a time, straight down (no relief: a flat texture), and a grazing one at the
+  // rail's gauge face.
+  const cv::Mat grey(64, 64, CV_32FC1, cv::Scalar(0.5));
+  sim::TrackBedParams p;
+  p.design.gauge_wander_mm = 0.0;
+  p.design.rail_wear = sim::RailWear::new_rail;
+  p.design.sections = {{100.0, 200.0, sim::Construction::slab},
+                       {300.0, 310.0, sim::Construction::flush}};
+  const sim::TrackBed bed(grey, 1, p);
+  sim::TrackBed::Pixel px;
+  bed.beginPixel(bed.footprint(1e-4, 1e-4), 2.6, 0.0, px);
+  sim::TrackBed::ShadeCache cache;
+  const auto depthAt = [&](double s, double d, double ds = 0.0, double dd = 0.0) {
+    sim::BedRay r;
+    r.s0 = s;
+    r.d0 = d;
+    r.ds = ds;
+    r.dd = dd;
+    double depth = -1.0;
+    bed.sample(r, px, cache, depth);
+    return depth;
+  };
+  const double rail = -(0.5 * 1.435 + 0.036);  // the right rail's centre
+  EXPECT_NEAR(depthAt(50.1, 0.0), 0.20, 1e-9) << "crib";
+  EXPECT_NEAR(depthAt(50.3, 2.0), 0.20, 1e-9) << "shoulder";
+  EXPECT_NEAR(depthAt(50.4, 0.0), 0.182, 1e-12) << "sleeper top";
+  EXPECT_NEAR(depthAt(50.3, rail), 0.0, 1e-12) << "rail head";
+  EXPECT_NEAR(depthAt(50.3, rail + 0.05), 0.172 - 0.0115, 1e-12) << "rail foot";
+  EXPECT_NEAR(depthAt(150.3, 0.0), 0.17, 1e-12) << "slab";
+  EXPECT_NEAR(depthAt(305.0, 0.0), 0.0, 1e-12) << "level crossing";
+  // Toward the rail from inside the gauge, 0.3 m sideways per metre of depth (as the camera's
+  // rays there): through the rounded corner's foot to the gauge face, between 13 and 51 mm.
+  const double d0 = rail + 0.036 + 0.3 * 0.03;
+  EXPECT_NEAR(depthAt(50.3, d0, 0.0, -0.3), 0.03, 1e-9) << "gauge face";
+  EXPECT_EQ(bed.constructionAt(150.0), sim::Construction::slab);
+  EXPECT_EQ(bed.constructionAt(305.0), sim::Construction::flush);
+  EXPECT_EQ(bed.constructionAt(0.0), sim::Construction::ballasted);
+  EXPECT_NEAR(bed.meanBedDepth(95.0, 105.0), 0.5 * (0.20 + 0.17), 1e-12);
+}
+
+TEST(SimulatorBed, BallastReliefLiesAboutTheCribDepth) {
+  // The procedural stones' relief: straight down, the ballast is met within the relief about the
+  // crib depth, on average at it.
+  cv::Mat relief;
+  const cv::Mat texture = sim::makeProceduralBallast(5, 512, 0.002, &relief);
+  sim::TrackBedParams p;
+  p.sleepers = false;
+  p.rails = false;
+  const sim::TrackBed bed(texture, 5, p, relief);
+  sim::TrackBed::Pixel px;
+  bed.beginPixel(bed.footprint(1e-4, 1e-4), 2.6, 0.0, px);
+  sim::TrackBed::ShadeCache cache;
+  double sum = 0.0, lo = 1.0, hi = 0.0;
+  int n = 0;
+  for (double s = 0.0013; s < 1.0; s += 0.0071)
+    for (double d = -0.5; d < 0.5; d += 0.0093) {
+      sim::BedRay r;
+      r.s0 = s;
+      r.d0 = d;
+      double depth = 0.0;
+      bed.sample(r, px, cache, depth);
+      sum += depth;
+      lo = std::min(lo, depth);
+      hi = std::max(hi, depth);
+      ++n;
+    }
+  EXPECT_NEAR(sum / n, 0.20, 0.001);
+  EXPECT_GT(hi - lo, 0.02) << "stones stand out by centimetres";
+  EXPECT_LE(hi - lo, 0.03 + 1e-9);
+}
+
+TEST(SimulatorBed, GaugeWandersWithItsRmsAndCorrelationLength) {
+  const cv::Mat grey(64, 64, CV_32FC1, cv::Scalar(0.5));
+  sim::TrackBedParams p;
+  p.design.construction = sim::Construction::flush;
+  p.design.gauge_wander_mm = 1.5;
+  p.design.gauge_correlation_m = 10.0;
+  p.min_s = 0.0;
+  p.max_s = 20000.0;
+  const sim::TrackBed bed(grey, 3, p);
+  std::vector<double> w;
+  for (double s = 0.0; s < 20000.0; s += 0.5) w.push_back(bed.gaugeAt(s) - p.gauge_m);
+  double mean = 0.0, ms = 0.0;
+  for (const double x : w) {
+    mean += x;
+    ms += x * x;
+  }
+  mean /= static_cast<double>(w.size());
+  const double rms = std::sqrt(ms / static_cast<double>(w.size()));
+  EXPECT_NEAR(rms, 1.5e-3, 0.15e-3) << "rms over 20 km";
+  EXPECT_NEAR(mean, 0.0, 0.3e-3);
+  // Gaussian autocorrelation exp(-lag^2 / (2 L^2)): 0.61 at L, about 1 at a metre.
+  const auto corr = [&](std::size_t lag) {
+    double c = 0.0;
+    for (std::size_t i = 0; i + lag < w.size(); ++i) c += w[i] * w[i + lag];
+    return c / static_cast<double>(w.size() - lag) / (rms * rms);
+  };
+  EXPECT_NEAR(corr(20), std::exp(-0.5), 0.1);
+  EXPECT_GT(corr(2), 0.98);
+  EXPECT_LT(corr(80), 0.3);
+  // Seeded: the same seed the same line, another another.
+  const sim::TrackBed same(grey, 3, p), other(grey, 4, p);
+  EXPECT_EQ(same.gaugeAt(1234.5), bed.gaugeAt(1234.5));
+  EXPECT_NE(other.gaugeAt(1234.5), bed.gaugeAt(1234.5));
+  // Without wander: the nominal gauge exactly; widening on a curve's arc.
+  p.design.gauge_wander_mm = 0.0;
+  const sim::TrackBed nominal(grey, 3, p);
+  EXPECT_EQ(nominal.gaugeAt(777.7), p.gauge_m);
+  p.design.gauge_widening_mm = 10.0;
+  p.curves = {{100.0, 50.0, 200.0, 250.0}};
+  const sim::TrackBed widened(grey, 3, p);
+  EXPECT_NEAR(widened.gaugeAt(200.0), p.gauge_m + 0.010, 1e-9) << "on the arc";
+  EXPECT_NEAR(widened.gaugeAt(125.0), p.gauge_m + 0.005, 1e-4) << "half way along the clothoid";
+  EXPECT_NEAR(widened.gaugeAt(50.0), p.gauge_m, 1e-12) << "straight";
+}
+
+TEST(SimulatorBed, GroundTruthHasTheBedUnderTheView) {
+  const Config cfg = smallConfig(160, 128, 175.0);
+  const auto& cols = sim::groundTruthExtraColumns();
+  const auto col = [&](const std::string& name) {
+    const auto i = std::find(cols.begin(), cols.end(), name) - cols.begin();
+    EXPECT_LT(static_cast<std::size_t>(i), cols.size()) << name;
+    return static_cast<std::size_t>(i);
+  };
+  const std::size_t c_kind = col("construction"), c_depth = col("bed_depth_m"),
+                    c_gauge = col("gauge_m");
+  // cruise-80: ballasted, a level crossing (flush) from 15 to 25 m; the view 3.5 .. 9.5 m ahead.
+  auto cruise = sim::TrackSimulation::create(cfg, *sim::builtinScenario("cruise-80"), {});
+  ASSERT_TRUE(cruise);
+  int straddling = 0, on_crossing = 0;
+  for (std::int64_t k = 0; k < 60; ++k) {
+    const auto gt = (*cruise)->groundTruth(k);
+    const double a = gt.s_m + 3.5, b = gt.s_m + 9.5;
+    const double flush = std::max(0.0, std::min(b, 25.0) - std::max(a, 15.0));
+    EXPECT_NEAR(gt.extra[c_depth], 0.20 * (6.0 - flush) / 6.0, 1e-9) << "frame " << k;
+    const double mid = gt.s_m + 6.5;
+    EXPECT_EQ(gt.extra[c_kind], (mid >= 15.0 && mid < 25.0) ? 0.0 : 1.0) << "frame " << k;
+    EXPECT_NEAR(gt.extra[c_gauge], 1.435, 0.008) << "frame " << k;  // 1.5 mm rms wander
+    straddling += flush > 0.0 && flush < 6.0;
+    on_crossing += flush == 6.0;
+  }
+  EXPECT_GT(straddling, 10);
+  EXPECT_GT(on_crossing, 5);
+  // Overrides: slab for the whole run, another crib depth.
+  for (const auto& [construction, crib, expected] :
+       {std::tuple{sim::Construction::slab, 0.20, 0.17},
+        std::tuple{sim::Construction::ballasted, 0.25, 0.25},
+        std::tuple{sim::Construction::flush, 0.25, 0.0}}) {
+    auto s = *sim::builtinScenario("cruise-80");
+    sim::ScenarioOverrides o;
+    o.construction = construction;
+    o.crib_depth_m = crib;
+    ASSERT_TRUE(sim::applyOverrides(s, o, 60.0));
+    auto sim = sim::TrackSimulation::create(cfg, s, {});
+    ASSERT_TRUE(sim);
+    const auto gt = (*sim)->groundTruth(40);
+    EXPECT_NEAR(gt.extra[c_depth], expected, 1e-12) << sim::constructionName(construction);
+    EXPECT_EQ(gt.extra[c_kind], static_cast<double>(construction));
+  }
+}
+
+TEST(SimulatorBed, TrackOverridesAreCheckedWithClearErrors) {
+  const auto rejected = [](const sim::ScenarioOverrides& o, const std::string& option) {
+    auto s = *sim::builtinScenario("cruise-80");
+    auto r = sim::applyOverrides(s, o, 60.0);
+    ASSERT_FALSE(r) << option;
+    EXPECT_NE(r.error().message.find(option), std::string::npos) << r.error().message;
+  };
+  sim::ScenarioOverrides o;
+  o.crib_depth_m = 0.15;  // above the sleepers' tops
+  rejected(o, "--crib-depth");
+  o = {};
+  o.slab_depth_m = 0.5;
+  rejected(o, "--slab-depth");
+  o = {};
+  o.gauge_wander_mm = -1.0;
+  rejected(o, "--gauge-wander-mm");
+  o = {};
+  o.relief_m = 0.2;
+  rejected(o, "--relief");
+  o = {};
+  o.gauge_widening_mm = 50.0;
+  rejected(o, "--gauge-widening-mm");
+  EXPECT_FALSE(sim::parseConstruction("gravel"));
+  EXPECT_NE(sim::parseConstruction("gravel").error().message.find("ballasted"), std::string::npos);
+  EXPECT_EQ(*sim::parseRailWear("rusty"), sim::RailWear::rusty);
+  EXPECT_FALSE(sim::parseRailWear("shiny"));
+  // A construction for the whole run drops the scenario's sections.
+  auto s = *sim::builtinScenario("tunnel-100");
+  ASSERT_FALSE(s.track.sections.empty());
+  EXPECT_EQ(s.track.at(500.0), sim::Construction::slab);
+  EXPECT_EQ(s.track.at(100.0), sim::Construction::ballasted);
+  o = {};
+  o.construction = sim::Construction::ballasted;
+  ASSERT_TRUE(sim::applyOverrides(s, o, 60.0));
+  EXPECT_TRUE(s.track.sections.empty());
+  EXPECT_EQ(s.track.at(500.0), sim::Construction::ballasted);
+}
+
+TEST_F(SimulatorOutput, TheBedIsDeterministicWhateverTheThreadCount) {
+  // Slab track in the tunnel, and the ballasted-to-slab transition at its portal.
+  Config one = smallConfig(320, 256, 350.0);
+  one.simulator.threads = 1;
+  Config two = one;
+  two.simulator.threads = 2;
+  for (const double start : {10.2, 12.0}) {
+    auto s = *sim::builtinScenario("tunnel-100");
+    sim::ScenarioOverrides o;
+    o.start_s = start;
+    o.frames = 2;
+    ASSERT_TRUE(sim::applyOverrides(s, o, 60.0));
+    const std::string tag = std::to_string(static_cast<int>(start * 10));
+    ASSERT_TRUE(sim::simulate(one, s, {}, root_ / ("a" + tag)));
+    ASSERT_TRUE(sim::simulate(two, s, {}, root_ / ("b" + tag)));
+    EXPECT_EQ(sequenceBytes(root_ / ("a" + tag)), sequenceBytes(root_ / ("b" + tag)));
   }
 }
 

@@ -17,6 +17,7 @@
 #include <map>
 #include <memory>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <string>
 
 #include "camera/sim/simulator.hpp"
@@ -371,7 +372,8 @@ TEST(TagCamera, DetectedAt140KmhFrom20To40Metres) {
 
 TEST(TagCamera, MotionBlurSpreadsTheEdges) {
   // The same instant with a long and a short exposure at 140 km/h: the long one is smeared
-  // (more intermediate grey values) but only near the tags and poles.
+  // (more intermediate grey values) but only near the tags and poles. Counted above the horizon
+  // (the tags stand higher than the camera), where the track bed is not in view.
   Config cfg = tagConfig();
   sim::TagCameraOptions o;
   o.noise = false;
@@ -382,8 +384,10 @@ TEST(TagCamera, MotionBlurSpreadsTheEdges) {
     EXPECT_TRUE(sim);
     cv::Mat radiance;
     (*sim)->renderRadiance(30, radiance);
-    int mid = 0;  // between black and white, and not sky or ground
-    for (int v = 0; v < radiance.rows; ++v)
+    int mid = 0;  // between black and white, and not sky
+    const CameraModel& cam = cfg.tags.model;
+    const int horizon = static_cast<int>(cam.cy() - cam.fy() * std::tan(cam.mount.pitch_rad));
+    for (int v = 0; v < horizon - 30; ++v)
       for (int u = 0; u < radiance.cols; ++u) {
         const float r = radiance.at<float>(v, u);
         mid += (r > 0.3f && r < 0.55f) ? 1 : 0;
@@ -420,6 +424,34 @@ TEST(TagCamera, DeterministicAcrossRunsAndThreadCounts) {
   cv::Mat d;
   (*other)->render(5, d);
   EXPECT_GT(cv::norm(a, d, cv::NORM_L1), 0.0);
+}
+
+TEST(TagCamera, GroundIsTheTrackCamerasBed) {
+  // Below the horizon the tag camera sees the track bed (the one simulate() shares with the track
+  // camera): flush and ballasted track differ there; the sky above the horizon does not.
+  Config cfg = tagConfig();
+  sim::TagCameraOptions o;
+  o.noise = false;
+  o.suspension = false;
+  o.placement.first_s_m = 400.0;  // no tag in view: only sky and ground
+  cv::Mat flush, ballasted;
+  for (const auto c : {sim::Construction::flush, sim::Construction::ballasted}) {
+    sim::Scenario sc = cruise(30.0, 1.0);
+    sc.track.construction = c;
+    auto sim = sim::TagCameraSimulation::create(cfg, sc, o);
+    ASSERT_TRUE(sim) << sim.error().message;
+    (*sim)->renderRadiance(0, c == sim::Construction::flush ? flush : ballasted);
+  }
+  const CameraModel& cam = cfg.tags.model;
+  const int horizon = static_cast<int>(cam.cy() - cam.fy() * std::tan(cam.mount.pitch_rad));
+  const cv::Rect sky(0, 0, cam.width, horizon - 5),
+      ground(0, horizon + 5, cam.width, cam.height - horizon - 5);
+  EXPECT_EQ(cv::norm(flush(sky), ballasted(sky), cv::NORM_INF), 0.0);
+  EXPECT_GT(cv::norm(flush(ground), ballasted(ground), cv::NORM_L1) / ground.area(), 0.01);
+  // The ground is textured (ballast, sleepers, rails), not a smooth gradient.
+  cv::Mat dx;
+  cv::Sobel(ballasted(ground), dx, CV_32F, 1, 0);
+  EXPECT_GT(cv::mean(cv::abs(dx))[0], 0.005);
 }
 
 TEST(TagCamera, SameTrainAsTheTrackCamera) {
@@ -482,8 +514,12 @@ TEST(TagCamera, SimulateWritesTagFramesAndTheTagMapOnlyWhenAsked) {
   EXPECT_EQ(seq->info().tags->K, cfg.tags.model.K);
   ASSERT_EQ(seq->frames(SequenceCamera::Tags).size(), 4U);
   ASSERT_TRUE(seq->tagMap());
+  // The tag camera sees the track camera's bed (simulate() shares it): the same one here.
+  auto track = sim::TrackSimulation::create(cfg, sc, opt);
+  ASSERT_TRUE(track);
   sim::TagCameraOptions to;
   to.placement = *opt.tags;
+  to.bed = (*track)->sharedBed();
   auto tags = sim::TagCameraSimulation::create(cfg, sc, to);
   ASSERT_TRUE(tags);
   ASSERT_EQ(seq->tagMap()->size(), (*tags)->tagMap().size());

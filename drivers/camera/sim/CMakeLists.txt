@@ -3,6 +3,7 @@ pkg_check_modules(APRILTAG REQUIRED IMPORTED_TARGET apriltag)
 add_library(trainmouse_sim
   scenario.cpp
   track_bed.cpp
+  track_bed_3d.cpp
   structure.cpp
   renderer.cpp
   sensor.cpp

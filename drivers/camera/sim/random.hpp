@@ -50,6 +50,8 @@ enum class Stream : std::uint8_t {
   FineTexture = 8,
   TagSensorNoise = 9,
   Structure = 10,
+  GaugeWander = 11,
+  RailRust = 12,
 };
 
 inline std::uint64_t streamKey(std::uint64_t seed, Stream s) {

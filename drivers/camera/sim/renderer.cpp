@@ -141,27 +141,71 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
   for (int i = 0; i < n; ++i) frac[static_cast<std::size_t>(i)] = (i + 0.5) * inv_n;
   // Per sample of one pixel, in raster order within the pixel.
   std::vector<double> ges(un), gns(un), gs(un), gd(un), values(un);
+  std::vector<double> dxs(un), dys(un), dzs(un), depths(un);  // ray directions; bed depths
   std::vector<int> gidx(un);
   std::vector<float> shaded(un);
+  // A passing train or structure behind the rail plane but maybe in front of the bed, per
+  // ground sample: its distance along the ray, radiance and kind (1 train, 2 structure).
+  std::vector<double> behind_t(un);
+  std::vector<float> behind_v(un);
+  std::vector<int> behind_kind(un);
   TrackBed::ShadeCache cache;
+  TrackBed::Pixel bed_pixel;
+  TrackBed::Batch batch;
+  std::vector<BedRay> rays(un);
+  const bool all_flush = bed.allFlush();
+  const double max_depth = bed.maxDepth();
   // World points (e, n) of the rail plane -> track coordinates (s, d), for the samples of one
-  // pixel: the first from the vehicle's chainage, the others from one Newton step off the first,
-  // which saves toTrack() most of its iterations (it converges to the same point either way).
+  // pixel: the first by toTrack() from the vehicle's chainage, the others from the first on the
+  // circle of the track's curvature there (to second order: within a pixel's few centimetres,
+  // and a curve's radius of hundreds of metres, it is exact to far below a micrometre).
   const auto toTrack = [&](const double* e, const double* nw, int count, double* s, double* d) {
     if (count <= 0) return;
     alignment.toTrack(e[0], nw[0],
                       scene.s_guess + (e[0] - Cm.x()) * cos_h + (nw[0] - Cm.y()) * sin_h, s[0],
                       d[0]);
     if (count == 1) return;
-    const Alignment::Point p = alignment.at(s[0]);
-    const double c = std::cos(p.heading), sn = std::sin(p.heading);
+    double c = 1.0, sn = 0.0;
+    const Alignment::Point p = alignment.at(s[0], c, sn);
     for (int k = 1; k < count; ++k) {
       const double de = e[k] - p.e, dn = nw[k] - p.n;
       const double along = c * de + sn * dn, lateral = -sn * de + c * dn;
-      alignment.toTrack(e[k], nw[k], s[0] + along / (1.0 - p.curvature * lateral), s[k], d[k]);
+      const double q = 1.0 / (1.0 - p.curvature * lateral);
+      s[k] = s[0] + along * q;
+      d[k] = lateral - 0.5 * p.curvature * along * along * q;
     }
   };
   std::vector<int> cand(scene.structure ? scene.structure->size() : 0);
+  // True when the samples all see flush track (the planar path: shadeSum(), shade()).
+  const auto flushSamples = [&](const double* s, int count) {
+    if (all_flush || count <= 0) return true;
+    double lo = s[0], hi = s[0];
+    for (int k = 1; k < count; ++k) {
+      lo = std::min(lo, s[k]);
+      hi = std::max(hi, s[k]);
+    }
+    return bed.flushBetween(lo, hi);
+  };
+  // The 3-D bed for `count` samples at track points (s, d) of their rays' rail-plane crossings,
+  // with directions (dx, dy, dz) in the world: radiance into shaded[], depth into depths[].
+  const auto bedSamples = [&](const double* s, const double* d, int count, const Footprint& fp) {
+    if (count <= 0) return;
+    double c = 1.0, sn = 0.0, kappa = 0.0;
+    if (!straight) kappa = alignment.at(s[0], c, sn).curvature;
+    for (int k = 0; k < count; ++k) {
+      const auto q = static_cast<std::size_t>(k);
+      const double inv = -1.0 / dzs[q];
+      const double a = (c * dxs[q] + sn * dys[q]) * inv, b = (-sn * dxs[q] + c * dys[q]) * inv;
+      if (k == 0) bed.beginPixel(fp, Cm.z(), std::sqrt(a * a + b * b), bed_pixel);
+      BedRay& r = rays[q];
+      r.s0 = s[k];
+      r.d0 = d[k];
+      r.ds = a / (1.0 - kappa * d[k]);
+      r.dd = b;
+      r.dd2 = 0.5 * kappa * a * a;
+    }
+    bed.samples(rays.data(), count, bed_pixel, cache, batch, shaded.data(), depths.data());
+  };
   for (int v = first_row; v < cam_.height; v += row_step) {
     float* out = radiance.ptr<float>(v);
     std::int64_t train_samples = 0, structure_samples = 0;
@@ -233,6 +277,9 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
           const __m128d t = _mm_div_pd(_mm_xor_pd(_mm_loadu_pd(p + 11 * ps), sign), dz);
           _mm_storeu_pd(ges.data() + q, _mm_add_pd(_mm_loadu_pd(p + 9 * ps), _mm_mul_pd(t, dx)));
           _mm_storeu_pd(gns.data() + q, _mm_add_pd(_mm_loadu_pd(p + 10 * ps), _mm_mul_pd(t, dy)));
+          _mm_storeu_pd(dxs.data() + q, dx);
+          _mm_storeu_pd(dys.data() + q, dy);
+          _mm_storeu_pd(dzs.data() + q, dz);
           const __m128d hit =
               _mm_and_pd(_mm_cmplt_pd(dz, zero), _mm_cmple_pd(_mm_andnot_pd(sign, t), big));
           const int m = _mm_movemask_pd(hit);
@@ -244,6 +291,9 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
           const Ray r = rayHit(frame, q + offset, lx + a * ex, ly + a * ey);
           ges[static_cast<std::size_t>(q)] = r.ge;
           gns[static_cast<std::size_t>(q)] = r.gn;
+          dxs[static_cast<std::size_t>(q)] = r.dx;
+          dys[static_cast<std::size_t>(q)] = r.dy;
+          dzs[static_cast<std::size_t>(q)] = r.dz;
           ground += r.ground ? 1 : 0;
         }
       }
@@ -262,17 +312,26 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
         }
       }
       if (ground == nn && !frame.planes && candidates == 0) {
-        // The common case: every sample sees the rail plane.
+        // The common case: every sample sees the track bed.
         const double *ss = ges.data(), *dd = gns.data();
         if (!straight) {
           toTrack(ges.data(), gns.data(), nn, gs.data(), gd.data());
           ss = gs.data();
           dd = gd.data();
         }
-        out[u] = static_cast<float>(bed.shadeSum(ss, dd, nn, fp, cache) * inv_nn);
+        if (flushSamples(ss, nn)) {
+          out[u] = static_cast<float>(bed.shadeSum(ss, dd, nn, fp, cache) * inv_nn);
+        } else {
+          bedSamples(ss, dd, nn, fp);
+          double acc = 0.0;
+          for (std::size_t q = 0; q < un; ++q) acc += shaded[q];
+          out[u] = static_cast<float>(acc * inv_nn);
+        }
         continue;
       }
-      // Some samples see the sky or a train: sample by sample.
+      // Some samples see the sky, a train or structure: sample by sample. A ray that goes
+      // below the rail plane may still meet structure there (it reaches down to the bed) before
+      // the bed: such hits are kept aside until the bed's depth is known.
       int count = 0;
       for (int q = 0; q < nn; ++q) {
         const int k = (q + offset) % nn;
@@ -281,10 +340,12 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
         const double a = frac[static_cast<std::size_t>(q % n)];
         const Ray ray = rayHit(frame, q + offset, lx + a * ex, ly + a * ey);
         const double dz = ray.dz;
-        double t_hit = dz < 0.0 ? ray.t : std::numeric_limits<double>::infinity();
+        const CameraPose& pose = scene.poses[static_cast<std::size_t>(k)];
+        const double t_plane = dz < 0.0 ? ray.t : std::numeric_limits<double>::infinity();
+        double t_hit = t_plane;
+        if (dz < 0.0 && max_depth > 0.0) t_hit = (pose.C_w.z() + max_depth) / -dz;
         double value = scene.sky;
         bool plane_hit = false, train_hit = false;
-        const CameraPose& pose = scene.poses[static_cast<std::size_t>(k)];
         const Eigen::Vector3d d(ray.dx, ray.dy, dz);
         if (frame.planes) {
           for (const VerticalPlane& p : scene.planes[static_cast<std::size_t>(k)]) {
@@ -320,18 +381,26 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
           value = structureReflectance(p, pu, pv);
           plane_hit = true;
           structure_hit = true;
+          train_hit = false;
+        }
+        if (std::isfinite(t_plane) && !(plane_hit && t_hit <= t_plane)) {
+          const auto c = static_cast<std::size_t>(count);
+          ges[c] = ray.ge;
+          gns[c] = ray.gn;
+          dxs[c] = ray.dx;
+          dys[c] = ray.dy;
+          dzs[c] = dz;
+          gidx[c] = q;
+          behind_kind[c] = structure_hit ? 2 : train_hit ? 1 : 0;
+          behind_t[c] = t_hit;
+          behind_v[c] = static_cast<float>(value);
+          ++count;
+          continue;
         }
         if (structure_hit) {
           ++structure_samples;
         } else if (train_hit) {
           ++train_samples;
-        }
-        if (!plane_hit && std::isfinite(t_hit)) {
-          const auto c = static_cast<std::size_t>(count);
-          ges[c] = ray.ge;
-          gns[c] = ray.gn;
-          gidx[c] = q;
-          ++count;
         }
         values[static_cast<std::size_t>(q)] = value;
       }
@@ -341,14 +410,30 @@ void TrackRenderer::renderRows(const Frame& frame, const FrameScene& scene, cons
         ss = gs.data();
         dd = gd.data();
       }
-      if (count == nn) {  // a train in the scene, but not in this pixel
-        out[u] = static_cast<float>(bed.shadeSum(ss, dd, nn, fp, cache) * inv_nn);
-        continue;
+      if (flushSamples(ss, count)) {
+        // The bed is the rail plane: what lies behind it is hidden.
+        if (count == nn) {  // a train in the scene, but not in this pixel
+          out[u] = static_cast<float>(bed.shadeSum(ss, dd, nn, fp, cache) * inv_nn);
+          continue;
+        }
+        bed.shade(ss, dd, count, fp, shaded.data(), cache);
+        for (int c = 0; c < count; ++c)
+          values[static_cast<std::size_t>(gidx[static_cast<std::size_t>(c)])] =
+              shaded[static_cast<std::size_t>(c)];
+      } else {
+        bedSamples(ss, dd, count, fp);
+        for (int c = 0; c < count; ++c) {
+          const auto i = static_cast<std::size_t>(c);
+          const auto q = static_cast<std::size_t>(gidx[i]);
+          const CameraPose& pose = scene.poses[(q + static_cast<std::size_t>(offset)) % un];
+          if (behind_kind[i] != 0 && behind_t[i] < (pose.C_w.z() + depths[i]) / -dzs[i]) {
+            values[q] = behind_v[i];
+            ++(behind_kind[i] == 2 ? structure_samples : train_samples);
+          } else {
+            values[q] = shaded[i];
+          }
+        }
       }
-      bed.shade(ss, dd, count, fp, shaded.data(), cache);
-      for (int c = 0; c < count; ++c)
-        values[static_cast<std::size_t>(gidx[static_cast<std::size_t>(c)])] =
-            shaded[static_cast<std::size_t>(c)];
       double acc = 0.0;
       for (std::size_t q = 0; q < un; ++q) acc += values[q];
       out[u] = static_cast<float>(acc * inv_nn);

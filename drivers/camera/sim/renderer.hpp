@@ -1,9 +1,10 @@
 #pragma once
 // Exact rendering of the track camera: each sample of each pixel is a ray of the calibrated
-// camera (with its distortion) at its own instant of the exposure, intersected with the rail
-// plane, the vertical planes of passing trains and the static structure's planar patches
-// (nearest wins); the pixel is the mean over n x n samples, so edges are area-correct and motion
-// blurs over the exposure.
+// camera (with its distortion) at its own instant of the exposure, intersected with the track
+// bed (the rail plane on flush track; rails, sleepers, slab and ballast below it on 3-D track:
+// TrackBed::samples(), docs/simulator.md), the vertical planes of passing trains and the static
+// structure's planar patches (nearest wins); the pixel is the mean over n x n samples, so edges
+// are area-correct and motion blurs over the exposure.
 #include <Eigen/Core>
 #include <opencv2/core.hpp>
 #include <vector>

@@ -7,6 +7,81 @@
 
 namespace trainmouse::sim {
 
+const char* constructionName(Construction c) {
+  switch (c) {
+    case Construction::flush:
+      return "flush";
+    case Construction::ballasted:
+      return "ballasted";
+    case Construction::slab:
+      return "slab";
+  }
+  return "unknown";
+}
+
+const char* railWearName(RailWear w) {
+  switch (w) {
+    case RailWear::new_rail:
+      return "new";
+    case RailWear::worn:
+      return "worn";
+    case RailWear::rusty:
+      return "rusty";
+  }
+  return "unknown";
+}
+
+Expected<Construction> parseConstruction(const std::string& name) {
+  for (const Construction c : {Construction::flush, Construction::ballasted, Construction::slab})
+    if (name == constructionName(c)) return c;
+  return fail(fmt::format("unknown track construction '{}' (known: flush, ballasted, slab)", name));
+}
+
+Expected<RailWear> parseRailWear(const std::string& name) {
+  for (const RailWear w : {RailWear::new_rail, RailWear::worn, RailWear::rusty})
+    if (name == railWearName(w)) return w;
+  return fail(fmt::format("unknown rail wear '{}' (known: new, worn, rusty)", name));
+}
+
+Construction TrackDesign::at(double s) const {
+  for (const TrackSection& t : sections)
+    if (s >= t.start_s && s < t.end_s) return t.construction;
+  return construction;
+}
+
+Expected<void> validateTrackDesign(const TrackDesign& t) {
+  const auto in = [](double v, double lo, double hi) { return v >= lo && v <= hi; };
+  if (!in(t.crib_depth_m, 0.182, 0.40))
+    return fail(fmt::format(
+        "--crib-depth: must be in [0.182, 0.40] m (the sleeper tops lie 0.182 m below the rail "
+        "plane), got {}",
+        t.crib_depth_m));
+  if (!in(t.relief_m, 0.0, 0.06))
+    return fail(fmt::format("--relief: must be in [0, 0.06] m, got {}", t.relief_m));
+  if (!in(t.slab_depth_m, 0.10, 0.40))
+    return fail(fmt::format("--slab-depth: must be in [0.10, 0.40] m, got {}", t.slab_depth_m));
+  if (!in(t.gauge_wander_mm, 0.0, 10.0))
+    return fail(fmt::format("--gauge-wander-mm: must be in [0, 10] mm, got {}", t.gauge_wander_mm));
+  if (!in(t.gauge_correlation_m, 0.5, 1000.0))
+    return fail(fmt::format("--gauge-correlation: must be in [0.5, 1000] m, got {}",
+                            t.gauge_correlation_m));
+  if (!in(t.gauge_widening_mm, 0.0, 30.0))
+    return fail(
+        fmt::format("--gauge-widening-mm: must be in [0, 30] mm, got {}", t.gauge_widening_mm));
+  for (std::size_t i = 0; i < t.sections.size(); ++i) {
+    const TrackSection& a = t.sections[i];
+    if (!(a.start_s < a.end_s) || !std::isfinite(a.start_s) || !std::isfinite(a.end_s))
+      return fail(
+          fmt::format("track section {}: start {} must be before end {}", i, a.start_s, a.end_s));
+    for (std::size_t j = 0; j < i; ++j) {
+      const TrackSection& b = t.sections[j];
+      if (a.start_s < b.end_s && b.start_s < a.end_s)
+        return fail(fmt::format("track sections {} and {} overlap", j, i));
+    }
+  }
+  return {};
+}
+
 namespace {
 constexpr double kmh(double v) {
   return v / 3.6;
@@ -34,8 +109,13 @@ Expected<Scenario> builtinScenario(const std::string& name) {
     return s;
   }
   if (name == "cruise-80") {
-    Scenario s = cruise(name, "80 km/h on straight track, two bridge shadows", 80.0, 45.0);
+    Scenario s = cruise(name,
+                        "80 km/h on straight ballasted track, a level crossing (flush, 15-25 m), "
+                        "two bridge shadows",
+                        80.0, 45.0);
     s.light_zones = {{310.0, 322.0, 0.35, 0.4}, {720.0, 728.0, 0.45, 0.3}};
+    // Within the first 30 m: the CI's 90-frame cut from the start passes over it.
+    s.track.sections = {{15.0, 25.0, Construction::flush}};
     return s;
   }
   if (name == "accel-0-160") {
@@ -67,10 +147,12 @@ Expected<Scenario> builtinScenario(const std::string& name) {
     return s;
   }
   if (name == "tunnel-100") {
-    Scenario s =
-        cruise(name, "100 km/h into a 400 m tunnel with slab track, out again", 100.0, 36.0);
+    Scenario s = cruise(name, "100 km/h on ballast into a 400 m tunnel with slab track, out again",
+                        100.0, 36.0);
     s.light_zones = {{150.0, 162.0, 0.4, 0.5}, {300.0, 700.0, 0.22, 3.0}};
     s.low_texture = {{320.0, 680.0, 0.15}};
+    // Ballasted outside, slab track in the tunnel.
+    s.track.sections = {{300.0, 700.0, Construction::slab}};
     return s;
   }
   if (name == "passing-train") {
@@ -128,6 +210,20 @@ Expected<void> applyOverrides(Scenario& s, const ScenarioOverrides& o, double ra
     s.drop_probability = *o.drop_probability;
   }
   if (o.structure) s.structure.enabled = *o.structure;
+  TrackDesign t = s.track;
+  if (o.construction) {
+    t.construction = *o.construction;
+    t.sections.clear();
+  }
+  if (o.crib_depth_m) t.crib_depth_m = *o.crib_depth_m;
+  if (o.slab_depth_m) t.slab_depth_m = *o.slab_depth_m;
+  if (o.relief_m) t.relief_m = *o.relief_m;
+  if (o.gauge_wander_mm) t.gauge_wander_mm = *o.gauge_wander_mm;
+  if (o.gauge_correlation_m) t.gauge_correlation_m = *o.gauge_correlation_m;
+  if (o.gauge_widening_mm) t.gauge_widening_mm = *o.gauge_widening_mm;
+  if (o.rail_wear) t.rail_wear = *o.rail_wear;
+  if (auto r = validateTrackDesign(t); !r) return r;
+  s.track = std::move(t);
   return {};
 }
 
@@ -180,6 +276,12 @@ Alignment::Alignment(const std::vector<Curve>& curves, double min_s, double max_
     p.n += sn * along + c * across;
     p.heading += k * h + 0.5 * dk * h * h;
   }
+  cos_.resize(n);
+  sin_.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    cos_[i] = std::cos(table_[i].heading);
+    sin_[i] = std::sin(table_[i].heading);
+  }
 }
 
 double Alignment::curvatureAt(double s) const {
@@ -195,19 +297,56 @@ double Alignment::curvatureAt(double s) const {
   return 0.0;
 }
 
+std::size_t Alignment::node(double s) const {
+  const double x = (s - min_s_) / step_;
+  // floor() of the clamped value (exact: the range is far inside 2^62).
+  const double top = static_cast<double>(table_.size() - 2);
+  const double c = x > 0.0 ? (x < top ? x : top) : 0.0;
+  return static_cast<std::size_t>(c);
+}
+
 Alignment::Point Alignment::at(double s) const {
   if (curves_.empty()) return {s, 0.0, 0.0, 0.0};
-  const double x = (s - min_s_) / step_;
-  const auto i = static_cast<std::size_t>(
-      std::clamp(std::floor(x), 0.0, static_cast<double>(table_.size() - 2)));
+  const std::size_t i = node(s);
   const Point& p = table_[i];
   const double h = s - (min_s_ + step_ * static_cast<double>(i));
   const double k = p.curvature, dk = dkappa_[i];
-  const double c = std::cos(p.heading), sn = std::sin(p.heading);
+  const double c = cos_[i], sn = sin_[i];
   const double along = h - k * k * h * h * h / 6.0;
   const double across = k * h * h / 2.0 + dk * h * h * h / 6.0;
   return {p.e + c * along - sn * across, p.n + sn * along + c * across,
           p.heading + k * h + 0.5 * dk * h * h, k + dk * h};
+}
+
+Alignment::Point Alignment::at(double s, double& cos_h, double& sin_h) const {
+  if (curves_.empty()) {
+    cos_h = 1.0;
+    sin_h = 0.0;
+    return {s, 0.0, 0.0, 0.0};
+  }
+  const std::size_t i = node(s);
+  const Point& t = table_[i];
+  const double h = s - (min_s_ + step_ * static_cast<double>(i));
+  const double k = t.curvature, dk = dkappa_[i];
+  const double c = cos_[i], sn = sin_[i];
+  const double along = h - k * k * h * h * h / 6.0;
+  const double across = k * h * h / 2.0 + dk * h * h * h / 6.0;
+  const Point p{t.e + c * along - sn * across, t.n + sn * along + c * across,
+                t.heading + k * h + 0.5 * dk * h * h, k + dk * h};
+  // The heading's change from the node's, small within a step: its cosine and sine by series.
+  const double dh = p.heading - t.heading;
+  double cd = 0.0, sd = 0.0;
+  if (std::abs(dh) < 1e-2) {
+    const double d2 = dh * dh;
+    cd = 1.0 - d2 * (0.5 - d2 / 24.0);
+    sd = dh * (1.0 - d2 * (1.0 / 6.0 - d2 / 120.0));
+  } else {
+    cd = std::cos(dh);
+    sd = std::sin(dh);
+  }
+  cos_h = cos_[i] * cd - sin_[i] * sd;
+  sin_h = sin_[i] * cd + cos_[i] * sd;
+  return p;
 }
 
 void Alignment::toTrack(double e, double n, double s_guess, double& s, double& d) const {
@@ -217,17 +356,17 @@ void Alignment::toTrack(double e, double n, double s_guess, double& s, double& d
     return;
   }
   s = s_guess;
+  double c = 1.0, sn = 0.0;
   for (int it = 0; it < 4; ++it) {
-    const Point p = at(s);
-    const double c = std::cos(p.heading), sn = std::sin(p.heading);
+    const Point p = at(s, c, sn);
     const double de = e - p.e, dn = n - p.n;
     const double along = c * de + sn * dn;
     d = -sn * de + c * dn;
     s += along / (1.0 - p.curvature * d);
     if (std::abs(along) < 1e-9) break;
   }
-  const Point p = at(s);
-  d = -std::sin(p.heading) * (e - p.e) + std::cos(p.heading) * (n - p.n);
+  const Point p = at(s, c, sn);
+  d = -sn * (e - p.e) + c * (n - p.n);
 }
 
 }  // namespace trainmouse::sim

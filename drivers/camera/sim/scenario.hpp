@@ -61,6 +61,43 @@ struct StructureLayout {
   double first_pole_s = 20.0;
 };
 
+// How the track is built (DESIGN.md "Conventions of geometry"; docs/simulator.md): the codes are
+// those of groundtruth.csv's `construction` column (and of src/core's TrackConstruction).
+enum class Construction : std::uint8_t {
+  flush = 0,      // everything in the rail plane: street track, level crossings
+  ballasted = 1,  // UIC 60 rails on pads on concrete sleepers in ballast
+  slab = 2,       // rails on pads on a concrete slab
+};
+// The rail heads' running surface: new (bright all over), worn (a bright running band, the rest
+// oxidised), rusty (a little-used line: rust with a faint band).
+enum class RailWear : std::uint8_t { new_rail = 0, worn = 1, rusty = 2 };
+const char* constructionName(Construction c);
+const char* railWearName(RailWear w);
+Expected<Construction> parseConstruction(const std::string& name);
+Expected<RailWear> parseRailWear(const std::string& name);
+
+// A stretch of the line built otherwise than the rest (a level crossing, a tunnel's slab).
+struct TrackSection {
+  double start_s = 0.0;
+  double end_s = 0.0;
+  Construction construction = Construction::flush;
+};
+
+// The 3-D track bed of a scenario (drivers/camera/sim/track_bed.hpp has the dimensions).
+struct TrackDesign {
+  Construction construction = Construction::ballasted;  // of the line
+  std::vector<TrackSection> sections;                   // exceptions, not overlapping
+  double crib_depth_m = 0.20;         // mean crib and shoulder ballast surface below the rail plane
+  double relief_m = 0.03;             // ballast stones: highest top above the deepest gap
+  double slab_depth_m = 0.17;         // slab surface below the rail plane
+  double gauge_wander_mm = 1.5;       // rms of the gauge about the nominal one
+  double gauge_correlation_m = 10.0;  // of the wander (Gaussian autocorrelation)
+  double gauge_widening_mm = 0.0;     // on the arcs of curves (in proportion along clothoids)
+  RailWear rail_wear = RailWear::worn;
+  // Construction at chainage s: the section that holds it, else the line's.
+  Construction at(double s) const;
+};
+
 struct Scenario {
   std::string name;
   std::string description;
@@ -73,6 +110,7 @@ struct Scenario {
   std::vector<LightZone> light_zones;
   std::vector<LowTexture> low_texture;
   StructureLayout structure;
+  TrackDesign track;
   double drop_probability = 0.002;   // per frame, never the first
   double timestamp_jitter_ns = 0.0;  // rms of capture-time jitter
 };
@@ -87,10 +125,25 @@ struct ScenarioOverrides {
   std::optional<double> speed_kmh;     // constant speed instead of the profile
   std::optional<double> drop_probability;
   std::optional<bool> structure;  // switch the static structure on or off
+  // The track bed: a construction for the whole run (drops the scenario's sections), and its
+  // dimensions.
+  // (Default member initializers: the six fields above can still be given by position.)
+  std::optional<Construction> construction = std::nullopt;
+  std::optional<double> crib_depth_m = std::nullopt;
+  std::optional<double> slab_depth_m = std::nullopt;
+  std::optional<double> relief_m = std::nullopt;
+  std::optional<double> gauge_wander_mm = std::nullopt;
+  std::optional<double> gauge_correlation_m = std::nullopt;
+  std::optional<double> gauge_widening_mm = std::nullopt;
+  std::optional<RailWear> rail_wear = std::nullopt;
 };
 // Checks and applies overrides (start in [0, duration), duration > 0, frames >= 1, speed in
-// [-200, 200] km/h).
+// [-200, 200] km/h; the track's ranges: see validateTrackDesign()).
 Expected<void> applyOverrides(Scenario& scenario, const ScenarioOverrides& o, double rate_hz);
+// crib depth in [0.182, 0.40] m (not above the sleeper tops), relief in [0, 0.06] m, slab depth
+// in [0.10, 0.40] m, gauge wander in [0, 10] mm, correlation length in [0.5, 1000] m, widening
+// in [0, 30] mm, sections with start < end, not overlapping.
+Expected<void> validateTrackDesign(const TrackDesign& t);
 
 // Along-track motion from the speed profile, exact (piecewise constant acceleration).
 struct AlongTrack {
@@ -110,6 +163,8 @@ class Alignment {
     double e = 0.0, n = 0.0, heading = 0.0, curvature = 0.0;
   };
   Point at(double s) const;
+  // at() with the cosine and sine of its heading (from the table node's, without libm).
+  Point at(double s, double& cos_h, double& sin_h) const;
   double curvatureAt(double s) const;  // exact, from the curve list
   bool straight() const { return curves_.empty(); }
   double minS() const { return min_s_; }
@@ -122,7 +177,9 @@ class Alignment {
   double min_s_ = 0.0;
   double step_ = 0.05;
   std::vector<Point> table_;
-  std::vector<double> dkappa_;  // curvature slope per node
+  std::vector<double> dkappa_;       // curvature slope per node
+  std::vector<double> cos_, sin_;    // of each node's heading
+  std::size_t node(double s) const;  // the table node at or before s (clamped)
 };
 
 }  // namespace trainmouse::sim

@@ -28,25 +28,56 @@ const std::vector<std::string>& groundTruthExtraColumns() {
                                                    "pitch_rate_rps",
                                                    "roll_rate_rps",
                                                    "occluded_fraction",
-                                                   "structure_fraction"};
+                                                   "structure_fraction",
+                                                   "construction",
+                                                   "bed_depth_m",
+                                                   "gauge_m"};
   return columns;
 }
 
+Expected<std::shared_ptr<const TrackBed>> makeTrackBed(const Config& config,
+                                                       const Scenario& scenario,
+                                                       const Alignment& alignment,
+                                                       const TrackBedOptions& options) {
+  cv::Mat texture, relief;  // relief empty: from the texture's brightness
+  if (!options.texture_image.empty()) {
+    const cv::Mat& t = options.texture_image;
+    if (t.type() != CV_32FC1 || t.rows != t.cols || (t.cols & (t.cols - 1)) != 0)
+      return fail("simulator texture: must be a square, power-of-two, CV_32F grey image");
+    texture = t.clone();
+  } else if (options.texture.empty()) {
+    texture = makeProceduralBallast(options.seed, 1024, config.simulator.texture_m_per_px, &relief);
+  } else {
+    auto t = loadTextureImage(options.texture);
+    if (!t) return std::unexpected(t.error());
+    texture = *t;
+  }
+  if (auto r = validateTrackDesign(scenario.track); !r)
+    return fail(fmt::format("scenario {}: {}", scenario.name, r.error().message));
+  TrackBedParams p;
+  p.gauge_m = config.track_gauge_m;
+  p.texture_m_per_px = config.simulator.texture_m_per_px;
+  p.vary_tiles = options.vary_tiles;
+  p.sleepers = options.sleepers;
+  p.rails = options.rails;
+  p.light_zones = scenario.light_zones;
+  p.low_texture = scenario.low_texture;
+  p.design = scenario.track;
+  p.curves = scenario.curves;
+  p.min_s = alignment.minS();
+  p.max_s = alignment.maxS();
+  return std::make_shared<const TrackBed>(texture, options.seed, std::move(p), relief);
+}
+
 TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
-                                 const TrackSimulationOptions& options, const cv::Mat& texture)
+                                 const TrackSimulationOptions& options)
     : config_(config),
       options_(options),
       camera_(config.track.model),
       motion_(std::move(scenario), config.simulator, options.seed, options.suspension),
       scenario_(motion_.scenario()),
       alignment_(motion_.alignment()),
-      bed_(texture, options.seed,
-           TrackBedParams{config.track_gauge_m, config.simulator.texture_m_per_px,
-                          options.vary_tiles, options.sleepers, options.rails, 0.6, 0.26, 2.6,
-                          0.072, scenario_.light_zones, scenario_.low_texture}),
-      renderer_(camera_, config.simulator.supersampling, config.simulator.threads),
-      structure_(buildStructure(scenario_.structure, alignment_, alignment_.minS(),
-                                alignment_.maxS(), options.seed)) {
+      renderer_(camera_, config.simulator.supersampling, config.simulator.threads) {
   const double rate = config_.track.rate_hz;
   first_frame_ = static_cast<std::int64_t>(std::ceil(scenario_.start_s * rate - 1e-9));
   frame_slots_ = static_cast<std::int64_t>(std::floor(scenario_.duration_s * rate)) + 1;
@@ -54,23 +85,24 @@ TrackSimulation::TrackSimulation(const Config& config, Scenario scenario,
 
 Expected<std::unique_ptr<TrackSimulation>> TrackSimulation::create(
     const Config& config, Scenario scenario, const TrackSimulationOptions& options) {
-  cv::Mat texture;
-  if (!options.texture_image.empty()) {
-    const cv::Mat& t = options.texture_image;
-    if (t.type() != CV_32FC1 || t.rows != t.cols || (t.cols & (t.cols - 1)) != 0)
-      return fail("simulator texture: must be a square, power-of-two, CV_32F grey image");
-    texture = t.clone();
-  } else if (options.texture.empty()) {
-    texture = makeProceduralBallast(options.seed, 1024, config.simulator.texture_m_per_px);
-  } else {
-    auto t = loadTextureImage(options.texture);
-    if (!t) return std::unexpected(t.error());
-    texture = *t;
-  }
   if (config.simulator.supersampling < 4)
     return fail("simulator.supersampling: must be >= 4 for area-correct anti-aliasing");
-  return std::unique_ptr<TrackSimulation>(
-      new TrackSimulation(config, std::move(scenario), options, texture));
+  std::unique_ptr<TrackSimulation> sim(new TrackSimulation(config, std::move(scenario), options));
+  TrackBedOptions bo;
+  bo.seed = options.seed;
+  bo.texture = options.texture;
+  bo.texture_image = options.texture_image;
+  bo.vary_tiles = options.vary_tiles;
+  bo.sleepers = options.sleepers;
+  bo.rails = options.rails;
+  auto bed = makeTrackBed(config, sim->scenario_, sim->alignment_, bo);
+  if (!bed) return std::unexpected(bed.error());
+  sim->bed_ = std::move(*bed);
+  // Structure stands on the bed: it reaches down as deep as the bed goes.
+  sim->structure_ =
+      buildStructure(sim->scenario_.structure, sim->alignment_, sim->alignment_.minS(),
+                     sim->alignment_.maxS(), options.seed, sim->bed_->maxDepth());
+  return sim;
 }
 
 SequenceInfo TrackSimulation::sequenceInfo() const {
@@ -118,17 +150,23 @@ GroundTruthRow TrackSimulation::groundTruth(std::int64_t frame, const RenderStat
   // d/dt of heading_rad as rendered: the alignment's curvature at s (the table's, which is the
   // exact one but within the 5 cm steps where a clothoid begins or ends) times the speed.
   row.yaw_rate_rps = st.track.curvature * st.along.v_mps;
+  const double view_mid =
+      st.along.s_m + 0.5 * (config_.rectified.ahead_min_m + config_.rectified.ahead_max_m);
   constexpr double nan = std::numeric_limits<double>::quiet_NaN();
   row.extra = {st.along.a_mps2,
                st.bounce_m,
                st.body_pitch_rad,
                st.track.e,
                st.track.n,
-               static_cast<double>(bed_.light(st.along.s_m + camera_.mount.x_m + 8.0)),
+               static_cast<double>(bed_->light(st.along.s_m + camera_.mount.x_m + 8.0)),
                st.body_pitch_rate_rps,
                0.0,
                stats ? stats->trainFraction() : nan,
-               stats ? stats->structureFraction() : nan};
+               stats ? stats->structureFraction() : nan,
+               static_cast<double>(bed_->constructionAt(view_mid)),
+               bed_->meanBedDepth(st.along.s_m + config_.rectified.ahead_min_m,
+                                  st.along.s_m + config_.rectified.ahead_max_m),
+               bed_->gaugeAt(view_mid)};
   return row;
 }
 
@@ -175,12 +213,12 @@ FrameScene TrackSimulation::scene(std::int64_t frame) const {
 
 void TrackSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance,
                                      RenderStats* stats) const {
-  renderer_.render(scene(frame), bed_, alignment_, radiance, stats);
+  renderer_.render(scene(frame), *bed_, alignment_, radiance, stats);
 }
 
 void TrackSimulation::renderScene(const FrameScene& scene, cv::Mat& radiance,
                                   RenderStats* stats) const {
-  renderer_.render(scene, bed_, alignment_, radiance, stats);
+  renderer_.render(scene, *bed_, alignment_, radiance, stats);
 }
 
 void TrackSimulation::sensor(std::int64_t frame, const cv::Mat& radiance, cv::Mat& image) const {
@@ -217,6 +255,7 @@ Expected<SimulationSummary> simulate(
     to.noise = options.noise;
     to.supersampling = options.tag_supersampling;
     to.placement = *options.tags;
+    to.bed = (*sim)->sharedBed();
     auto t = TagCameraSimulation::create(config, scenario, to);
     if (!t) return std::unexpected(t.error());
     tags = std::move(*t);

@@ -24,16 +24,36 @@ namespace trainmouse::sim {
 // vehicle frame: pitch about +y (nose down positive, as body_pitch_rad), roll about +x (the
 // simulator has no body roll: 0); yaw is yaw_rate_rps. occluded_fraction / structure_fraction:
 // share of the track camera's samples (pixels x supersamples over the exposure) on a passing
-// train / on static structure.
+// train / on static structure. The track bed under the correlator's view (config `rectified`,
+// ahead_min_m .. ahead_max_m ahead of the vehicle): construction (0 flush, 1 ballasted, 2 slab)
+// at the view's middle, bed_depth_m the mean depth below the rail plane of the surface it
+// tracks over the view (mean crib ballast surface, slab, 0 on flush track), gauge_m the local
+// gauge at the view's middle.
 const std::vector<std::string>& groundTruthExtraColumns();
 
-struct TrackSimulationOptions {
+// The track bed of a scenario, for every camera on its train: the texture (a photo, a given
+// image, else the procedural ballast of the seed) with its relief, the scenario's track design,
+// light zones and low texture, over the alignment's chainages.
+struct TrackBedOptions {
   std::uint64_t seed = 1;
   std::filesystem::path texture;  // empty: the procedural ballast
   cv::Mat texture_image;          // grey CV_32F in [0, 1], square power of two: used if set
   bool vary_tiles = true;
   bool sleepers = true;
   bool rails = true;
+};
+Expected<std::shared_ptr<const TrackBed>> makeTrackBed(const Config& config,
+                                                       const Scenario& scenario,
+                                                       const Alignment& alignment,
+                                                       const TrackBedOptions& options);
+
+struct TrackSimulationOptions {
+  std::uint64_t seed = 1;
+  std::filesystem::path texture;  // empty: the procedural ballast
+  cv::Mat texture_image;          // grey CV_32F in [0, 1], square power of two: used if set
+  bool vary_tiles = true;
+  bool sleepers = true;    // false: no sleepers (flush: not painted; ballasted: ballast instead)
+  bool rails = true;       // false: no rails
   bool suspension = true;  // body bounce and pitch
   bool noise = true;       // shot and read noise
   // simulate() only: also render the tag camera (config cameras.tags) looking at tags placed
@@ -71,17 +91,18 @@ class TrackSimulation {
   void render(std::int64_t frame, cv::Mat& image, RenderStats* stats = nullptr) const;
   // The static structure (empty unless the scenario's structure is enabled).
   const std::vector<StructurePatch>& structure() const { return structure_; }
+  const TrackBed& bed() const { return *bed_; }
+  std::shared_ptr<const TrackBed> sharedBed() const { return bed_; }
 
  private:
-  TrackSimulation(const Config& config, Scenario scenario, const TrackSimulationOptions& options,
-                  const cv::Mat& texture);
+  TrackSimulation(const Config& config, Scenario scenario, const TrackSimulationOptions& options);
   Config config_;
   TrackSimulationOptions options_;
   CameraModel camera_;
   VehicleMotion motion_;
   const Scenario& scenario_;    // motion_'s
   const Alignment& alignment_;  // motion_'s
-  TrackBed bed_;
+  std::shared_ptr<const TrackBed> bed_;
   TrackRenderer renderer_;
   std::vector<StructurePatch> structure_;
   std::int64_t first_frame_ = 0;

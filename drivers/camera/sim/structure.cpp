@@ -205,7 +205,7 @@ float structureReflectance(const StructurePatch& p, double u, double v) {
 
 std::vector<StructurePatch> buildStructure(const StructureLayout& layout,
                                            const Alignment& alignment, double s_min, double s_max,
-                                           std::uint64_t seed) {
+                                           std::uint64_t seed, double below_m) {
   std::vector<StructurePatch> out;
   if (!layout.enabled) return out;
   const std::uint64_t key = streamKey(seed, Stream::Structure);
@@ -213,6 +213,10 @@ std::vector<StructurePatch> buildStructure(const StructureLayout& layout,
   auto add = [&](StructureKind kind, double side, double s, double tex_u0, double lateral,
                  std::uint64_t k, const std::array<Eigen::Vector3d, 4>& c) {
     StructurePatch p = makePatch(kind, k ? k : patchKey(key, kind, side, s), c);
+    if (below_m > 0.0 && p.axis_v.z() > 1e-6) {
+      for (std::size_t i = 0; i < 4; ++i)
+        if (std::abs(c[i].z()) < 1e-9) p.outline[i].y() -= below_m / p.axis_v.z();
+    }
     p.tex_u0 = tex_u0;
     p.s_m = s;
     p.lateral_m = lateral;

@@ -51,10 +51,12 @@ StructurePatch makePatch(StructureKind kind, std::uint64_t key,
 Eigen::Vector3d trackPoint(const Alignment& alignment, double s, double d, double z);
 
 // The layout's patches over the alignment's chainage range [s_min, s_max]. Positions depend on
-// the layout only; textures on the seed.
+// the layout only; textures on the seed. Patches stand on the rail plane; `below_m` > 0 extends
+// their feet that far below it in their own planes (down into a bed below the rail plane, which
+// hides what is under its surface), without changing their texture above it.
 std::vector<StructurePatch> buildStructure(const StructureLayout& layout,
                                            const Alignment& alignment, double s_min, double s_max,
-                                           std::uint64_t seed);
+                                           std::uint64_t seed, double below_m = 0.0);
 
 // Reflectance of a patch at its coordinates (u, v), metres: point-sampled, the renderer's
 // supersampling is the anti-aliasing (as for the trains' livery).

@@ -10,6 +10,7 @@
 #include "camera/sim/random.hpp"
 #include "camera/sim/row_workers.hpp"
 #include "camera/sim/sensor.hpp"
+#include "camera/sim/simulator.hpp"
 #include "tags/tag_map.hpp"
 
 namespace trainmouse::sim {
@@ -73,6 +74,14 @@ Expected<std::unique_ptr<TagCameraSimulation>> TagCameraSimulation::create(
     return std::unexpected(ok.error());
   std::unique_ptr<TagCameraSimulation> sim(
       new TagCameraSimulation(config, std::move(scenario), options));
+  sim->bed_ = options.bed;
+  if (!sim->bed_) {
+    TrackBedOptions bo;
+    bo.seed = options.seed;
+    auto bed = makeTrackBed(config, sim->motion_.scenario(), sim->motion_.alignment(), bo);
+    if (!bed) return std::unexpected(bed.error());
+    sim->bed_ = std::move(*bed);
+  }
   // Poles up to the farthest chainage the train reaches, plus the camera's view beyond it.
   const Scenario& sc = sim->motion_.scenario();
   double s_max = 0.0;
@@ -106,9 +115,10 @@ Expected<std::unique_ptr<TagCameraSimulation>> TagCameraSimulation::create(
       pole.origin = centre + R * Eigen::Vector3d(0.0, 0.0, kPoleBehind);
       pole.x_min = -0.5 * pl.pole_width_m;
       pole.x_max = 0.5 * pl.pole_width_m;
-      // Tag y points down: the pole stands from the rail plane (y = u_m) to its top.
+      // Tag y points down: the pole stands from the bed (y = u_m + its depth below the rail
+      // plane) to its top.
       pole.y_min = t.u_m - pl.pole_height_m;
-      pole.y_max = t.u_m;
+      pole.y_max = t.u_m + sim->bed_->bedDepthAt(t.s_m);
       sim->items_.push_back(pole);
     }
   }
@@ -224,8 +234,58 @@ void TagCameraSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance) 
   const double inv_n = 1.0 / n, inv_nn = 1.0 / nn;
   const bool pow2 = (unn & (unn - 1)) == 0;
   const Eigen::Matrix3d& Rm = mid.R_wc;
+  const Eigen::Vector3d& Cm = mid.C_w;
+  const VehicleState vs = motion_.stateAt(t_mid);
+  const double cos_h = std::cos(vs.track.heading), sin_h = std::sin(vs.track.heading);
+  const Alignment& alignment = motion_.alignment();
+  const TrackBed& bed = *bed_;
+  // One ray per pixel, from the mid-exposure pose through the pixel's centre: the track bed
+  // below the horizon (with the whole pixel's footprint), the sky above it.
+  const auto scenery = [&](const Eigen::Vector2d& c00, const Eigen::Vector2d& c10,
+                           const Eigen::Vector2d& c01, const Eigen::Vector2d& c11,
+                           TrackBed::ShadeCache& cache) {
+    const Eigen::Vector2d mc = 0.25 * (c00 + c10 + c01 + c11);
+    const Eigen::Vector3d d = Rm * Eigen::Vector3d(mc.x(), mc.y(), 1.0);
+    const double lambda = -Cm.z() / d.z();
+    if (!(d.z() < 0.0) || !(lambda < 1e7)) return background(d.x(), d.y(), d.z());
+    const double ge = Cm.x() + lambda * d.x(), gn = Cm.y() + lambda * d.y();
+    // The footprint on the rail plane, in the track's axes (as the track camera's renderer).
+    const Eigen::Vector2d du = 0.5 * ((c10 - c00) + (c11 - c01));
+    const Eigen::Vector2d dv = 0.5 * ((c01 - c00) + (c11 - c10));
+    const Eigen::Vector3d ddu = Rm * Eigen::Vector3d(du.x(), du.y(), 0.0);
+    const Eigen::Vector3d ddv = Rm * Eigen::Vector3d(dv.x(), dv.y(), 0.0);
+    const Eigen::Vector3d gu = lambda * (ddu - d * (ddu.z() / d.z()));
+    const Eigen::Vector3d gv = lambda * (ddv - d * (ddv.z() / d.z()));
+    double s = ge, lat = gn, c = 1.0, sn = 0.0, kappa = 0.0;
+    if (!alignment.straight()) {
+      alignment.toTrack(ge, gn, vs.along.s_m + (ge - Cm.x()) * cos_h + (gn - Cm.y()) * sin_h, s,
+                        lat);
+      kappa = alignment.at(s, c, sn).curvature;
+    }
+    const double us = c * gu.x() + sn * gu.y(), ud = -sn * gu.x() + c * gu.y();
+    const double vs2 = c * gv.x() + sn * gv.y(), vd = -sn * gv.x() + c * gv.y();
+    const Footprint fp = bed.footprint(std::abs(us) + std::abs(vs2), std::abs(ud) + std::abs(vd));
+    if (bed.flushBetween(s, s)) {
+      float out = 0.0f;
+      bed.shade(&s, &lat, 1, fp, &out, cache);
+      return out;
+    }
+    const double inv = -1.0 / d.z();
+    const double a = (c * d.x() + sn * d.y()) * inv, b = (-sn * d.x() + c * d.y()) * inv;
+    BedRay ray;
+    ray.s0 = s;
+    ray.d0 = lat;
+    ray.ds = a / (1.0 - kappa * lat);
+    ray.dd = b;
+    ray.dd2 = 0.5 * kappa * a * a;
+    TrackBed::Pixel px;
+    bed.beginPixel(fp, Cm.z(), std::sqrt(a * a + b * b), px);
+    double depth = 0.0;
+    return bed.sample(ray, px, cache, depth);
+  };
   forInterleavedRows(
       camera_.height, renderThreads(config_.simulator.threads), [&](int first, int step) {
+        TrackBed::ShadeCache cache;
         std::vector<const Active*> row_items, px_items;
         for (int v = first; v < camera_.height; v += step) {
           float* out = radiance.ptr<float>(v);
@@ -257,11 +317,12 @@ void TagCameraSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance) 
                   px_items.push_back(a);
             }
             if (px_items.empty()) {
-              const Eigen::Vector2d mc = 0.25 * (c00 + c10 + c01 + c11);
-              const Eigen::Vector3d d = Rm * Eigen::Vector3d(mc.x(), mc.y(), 1.0);
-              out[u] = background(d.x(), d.y(), d.z());
+              out[u] = scenery(c00, c10, c01, c11, cache);
               continue;
             }
+            // The samples that meet no tag or pole see the pixel's scenery (sky above the
+            // horizon, ground below it, as one ray sees it), found when first needed.
+            float pixel_scenery = -1.0f;
             // Sample q of the pixel is at instant (q + offset) % nn, a per-pixel rotation of the
             // raster order (as the track camera's renderer does).
             const std::uint64_t hash =
@@ -308,7 +369,12 @@ void TagCameraSimulation::renderRadiance(std::int64_t frame, cv::Mat& radiance) 
                 if (value < 0.0f) {
                   const CameraPose& pose = poses[k];
                   const Eigen::Vector3d d = pose.R_wc * Eigen::Vector3d(x, y, 1.0);
-                  value = background(d.x(), d.y(), d.z());
+                  if (d.z() >= 0.0) {
+                    value = background(d.x(), d.y(), d.z());
+                  } else {
+                    if (pixel_scenery < 0.0f) pixel_scenery = scenery(c00, c10, c01, c11, cache);
+                    value = pixel_scenery;
+                  }
                 }
                 acc += value;
               }

@@ -4,7 +4,8 @@
 // tag or pole is the mean of n x n samples, each a ray of the calibrated camera (with its
 // distortion) at its own instant of the exposure, intersected with the tag plates and poles
 // (nearest wins): edges are area-correct and motion blurs over the exposure. Elsewhere one ray
-// per pixel sees a smooth sky/ground gradient. Sensor noise and quantisation as for the track
+// per pixel (at mid-exposure) sees the track bed (the track camera's, TrackBed::sample) below the
+// horizon and a smooth sky gradient above it. Sensor noise and quantisation as for the track
 // camera, from their own stream. Output depends only on the inputs, not on the thread count.
 #include <cstdint>
 #include <memory>
@@ -15,6 +16,7 @@
 #include "camera/sim/scenario.hpp"
 #include "camera/sim/tag_pattern.hpp"
 #include "camera/sim/tag_scene.hpp"
+#include "camera/sim/track_bed.hpp"
 #include "camera/sim/vehicle_motion.hpp"
 #include "core/config.hpp"
 #include "core/error.hpp"
@@ -28,6 +30,8 @@ struct TagCameraOptions {
   bool noise = true;
   int supersampling = 8;  // samples per axis on pixels near a tag or pole, >= 4
   TagPlacement placement;
+  // The track camera's bed (simulate() shares it); null: the procedural one of the seed.
+  std::shared_ptr<const TrackBed> bed;
 };
 
 class TagCameraSimulation {
@@ -62,6 +66,7 @@ class TagCameraSimulation {
   TagCameraOptions options_;
   CameraModel camera_;
   VehicleMotion motion_;
+  std::shared_ptr<const TrackBed> bed_;
   std::vector<TagMapEntry> map_;
   std::vector<Item> items_;
   std::vector<TagPattern> patterns_;

@@ -10,154 +10,26 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "camera/sim/mip_sampling.hpp"
 #include "camera/sim/random.hpp"
 
 namespace trainmouse::sim {
 
-namespace {
-// The mip levels of one trilinear lookup. Coordinates on level l0 are g = x 2^-l0 + n0 - 0.5
-// for x in level-0 texels, positive and below 2^31 (so that truncation is the floor), and
-// level l0 + 1 is at 0.5 g - 0.25.
-struct Levels {
-  const float* q0 = nullptr;
-  const float* q1 = nullptr;
-  const std::uint32_t* mx = nullptr;  // Morton order of the blocks
-  const std::uint32_t* my = nullptr;
-  int mask0 = 0, mask1 = 0;
-  double scale0 = 1.0, bias0 = 0.5;
-  float blend = 0.0f;
-  bool two = false;
-};
+using detail::barPhase;
+using detail::coverage;
+using detail::coverageConst;
+using detail::kBandOffset;
+using detail::levelCoordinates;
+using detail::Levels;
+using detail::periodicCoverage;
+using detail::periodicCoverageConst;
+using detail::sampleLevels;
+using detail::selectLevels;
+using detail::sumAffine;
+using detail::wearLook;
+using detail::WearLook;
 
-Levels selectLevels(const MipTexture& tex, double level) {
-  const double top = static_cast<double>(tex.levels() - 1);
-  level = std::clamp(level, 0.0, top);
-  const int l0 = static_cast<int>(level);
-  Levels p;
-  p.blend = static_cast<float>(level - l0);
-  p.two = !(p.blend == 0.0f || l0 + 1 > static_cast<int>(top));
-  const int l1 = p.two ? l0 + 1 : l0;
-  p.q0 = tex.levelQuads(l0);
-  p.q1 = tex.levelQuads(l1);
-  p.mx = tex.mortonX();
-  p.my = tex.mortonY();
-  p.mask0 = (1 << (tex.log2Size() - l0)) - 1;
-  p.mask1 = (1 << (tex.log2Size() - l1)) - 1;
-  p.scale0 = 1.0 / static_cast<double>(1 << l0);
-  p.bias0 = static_cast<double>(p.mask0 + 1) - 0.5;
-  return p;
-}
-
-// Trilinear lookup at g0 = (gx, gy) on level l0 (see Levels). Per level: top = t(x0, y0) +
-// ax (t(x1, y0) - t(x0, y0)), the same for the bottom row, then top + ay (bottom - top); then
-// a + blend (b - a) between the levels.
-[[gnu::always_inline]] inline float sampleLevels(const Levels& p, __m128d g0) {
-  const __m128i i0 = _mm_cvttpd_epi32(g0);
-  const __m128 a0 = _mm_cvtpd_ps(_mm_sub_pd(g0, _mm_cvtepi32_pd(i0)));  // ax, ay
-  const __m128i m0 = _mm_and_si128(i0, _mm_set1_epi32(p.mask0));
-  const int x0 = _mm_cvtsi128_si32(m0), y0 = _mm_cvtsi128_si32(_mm_shuffle_epi32(m0, 1));
-  // Lanes 0, 1: column x0 (rows y0, y1); lanes 2, 3: column x1.
-  const __m128 q0 = _mm_loadu_ps(p.q0 + 4 * static_cast<std::size_t>(p.mx[x0] | p.my[y0]));
-  if (!p.two) {
-    const __m128 ax = _mm_shuffle_ps(a0, a0, _MM_SHUFFLE(0, 0, 0, 0));
-    const __m128 c = _mm_add_ps(q0, _mm_mul_ps(ax, _mm_sub_ps(_mm_movehl_ps(q0, q0), q0)));
-    const __m128 ay = _mm_shuffle_ps(a0, a0, _MM_SHUFFLE(1, 1, 1, 1));
-    const __m128 bottom = _mm_shuffle_ps(c, c, _MM_SHUFFLE(1, 1, 1, 1));
-    return _mm_cvtss_f32(_mm_add_ss(c, _mm_mul_ss(ay, _mm_sub_ss(bottom, c))));
-  }
-  const __m128d g1 = _mm_sub_pd(_mm_mul_pd(g0, _mm_set1_pd(0.5)), _mm_set1_pd(0.25));
-  const __m128i i1 = _mm_cvttpd_epi32(g1);
-  const __m128 a1 = _mm_cvtpd_ps(_mm_sub_pd(g1, _mm_cvtepi32_pd(i1)));
-  const __m128i m1 = _mm_and_si128(i1, _mm_set1_epi32(p.mask1));
-  const int x1 = _mm_cvtsi128_si32(m1), y1 = _mm_cvtsi128_si32(_mm_shuffle_epi32(m1, 1));
-  const __m128 q1 = _mm_loadu_ps(p.q1 + 4 * static_cast<std::size_t>(p.mx[x1] | p.my[y1]));
-  const __m128 lo = _mm_movelh_ps(q0, q1);  // x0 columns of both levels
-  const __m128 hi = _mm_movehl_ps(q1, q0);  // x1 columns
-  const __m128 ax = _mm_shuffle_ps(a0, a1, _MM_SHUFFLE(0, 0, 0, 0));
-  const __m128 c = _mm_add_ps(lo, _mm_mul_ps(ax, _mm_sub_ps(hi, lo)));  // top0 bot0 top1 bot1
-  const __m128 ay = _mm_shuffle_ps(a0, a1, _MM_SHUFFLE(1, 1, 1, 1));
-  const __m128 bottom = _mm_shuffle_ps(c, c, _MM_SHUFFLE(3, 3, 1, 1));
-  const __m128 r = _mm_add_ps(c, _mm_mul_ps(ay, _mm_sub_ps(bottom, c)));  // a . b .
-  const float a = _mm_cvtss_f32(r);
-  const float b = _mm_cvtss_f32(_mm_movehl_ps(r, r));
-  return a + p.blend * (b - a);
-}
-
-// g0 for level-0 texel coordinates (x, y), clamped so that garbage (a sample at 1e15 m) stays
-// garbage and not an overflow.
-[[gnu::always_inline]] inline __m128d levelCoordinates(const Levels& p, double x, double y) {
-  const __m128d g =
-      _mm_add_pd(_mm_mul_pd(_mm_setr_pd(x, y), _mm_set1_pd(p.scale0)), _mm_set1_pd(p.bias0));
-  return _mm_min_pd(_mm_max_pd(g, _mm_setzero_pd()), _mm_set1_pd(1073741824.0));
-}
-
-// Integer and fractional parts of the coordinates of four samples on one level, x and y each
-// as two pairs of doubles; the integer parts masked to the level.
-[[gnu::always_inline]] inline void taps4(__m128d x01, __m128d x23, __m128d y01, __m128d y23,
-                                         int mask, __m128& ax, __m128& ay, int* ix, int* iy) {
-  const __m128i ix01 = _mm_cvttpd_epi32(x01), ix23 = _mm_cvttpd_epi32(x23);
-  const __m128i iy01 = _mm_cvttpd_epi32(y01), iy23 = _mm_cvttpd_epi32(y23);
-  ax = _mm_movelh_ps(_mm_cvtpd_ps(_mm_sub_pd(x01, _mm_cvtepi32_pd(ix01))),
-                     _mm_cvtpd_ps(_mm_sub_pd(x23, _mm_cvtepi32_pd(ix23))));
-  ay = _mm_movelh_ps(_mm_cvtpd_ps(_mm_sub_pd(y01, _mm_cvtepi32_pd(iy01))),
-                     _mm_cvtpd_ps(_mm_sub_pd(y23, _mm_cvtepi32_pd(iy23))));
-  const __m128i m = _mm_set1_epi32(mask);
-  _mm_storeu_si128(reinterpret_cast<__m128i*>(ix),
-                   _mm_and_si128(_mm_unpacklo_epi64(ix01, ix23), m));
-  _mm_storeu_si128(reinterpret_cast<__m128i*>(iy),
-                   _mm_and_si128(_mm_unpacklo_epi64(iy01, iy23), m));
-}
-
-// Bilinear lookups of four samples on one level: the same arithmetic as sampleLevels(), four
-// samples to a vector.
-[[gnu::always_inline]] inline __m128 bilinear4(const float* quads, const std::uint32_t* mx,
-                                               const std::uint32_t* my, const int* ix,
-                                               const int* iy, __m128 ax, __m128 ay) {
-  __m128 t00 = _mm_loadu_ps(quads + 4 * static_cast<std::size_t>(mx[ix[0]] | my[iy[0]]));
-  __m128 t01 = _mm_loadu_ps(quads + 4 * static_cast<std::size_t>(mx[ix[1]] | my[iy[1]]));
-  __m128 t10 = _mm_loadu_ps(quads + 4 * static_cast<std::size_t>(mx[ix[2]] | my[iy[2]]));
-  __m128 t11 = _mm_loadu_ps(quads + 4 * static_cast<std::size_t>(mx[ix[3]] | my[iy[3]]));
-  // One block per sample -> texel (x0, y0), (x0, y1), (x1, y0), (x1, y1) of the four samples.
-  _MM_TRANSPOSE4_PS(t00, t01, t10, t11);
-  const __m128 top = _mm_add_ps(t00, _mm_mul_ps(ax, _mm_sub_ps(t10, t00)));
-  const __m128 bottom = _mm_add_ps(t01, _mm_mul_ps(ax, _mm_sub_ps(t11, t01)));
-  return _mm_add_ps(top, _mm_mul_ps(ay, _mm_sub_ps(bottom, top)));
-}
-
-// Sum of the trilinear lookups of `count` samples whose level-l0 coordinates are g0 = (mx p0[k]
-// + bx, my p1[k] + by).
-inline double sumAffine(const Levels& p, const double* p0, const double* p1, int count, double mx,
-                        double my, double bx, double by) {
-  const __m128d vmx = _mm_set1_pd(mx), vmy = _mm_set1_pd(my);
-  const __m128d vbx = _mm_set1_pd(bx), vby = _mm_set1_pd(by);
-  const __m128d half = _mm_set1_pd(0.5), quarter = _mm_set1_pd(0.25);
-  __m128d acc = _mm_setzero_pd();
-  int k = 0;
-  alignas(16) int ix[4], iy[4];
-  for (; k + 3 < count; k += 4) {
-    const __m128d x01 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p0 + k), vmx), vbx);
-    const __m128d x23 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p0 + k + 2), vmx), vbx);
-    const __m128d y01 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p1 + k), vmy), vby);
-    const __m128d y23 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p1 + k + 2), vmy), vby);
-    __m128 ax, ay;
-    taps4(x01, x23, y01, y23, p.mask0, ax, ay, ix, iy);
-    __m128 v = bilinear4(p.q0, p.mx, p.my, ix, iy, ax, ay);
-    if (p.two) {
-      taps4(_mm_sub_pd(_mm_mul_pd(x01, half), quarter), _mm_sub_pd(_mm_mul_pd(x23, half), quarter),
-            _mm_sub_pd(_mm_mul_pd(y01, half), quarter), _mm_sub_pd(_mm_mul_pd(y23, half), quarter),
-            p.mask1, ax, ay, ix, iy);
-      const __m128 v1 = bilinear4(p.q1, p.mx, p.my, ix, iy, ax, ay);
-      v = _mm_add_ps(v, _mm_mul_ps(_mm_set1_ps(p.blend), _mm_sub_ps(v1, v)));
-    }
-    acc = _mm_add_pd(acc, _mm_add_pd(_mm_cvtps_pd(v), _mm_cvtps_pd(_mm_movehl_ps(v, v))));
-  }
-  double sum = _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
-  for (; k < count; ++k) sum += sampleLevels(p, _mm_setr_pd(p0[k] * mx + bx, p1[k] * my + by));
-  return sum;
-}
-}  // namespace
-
-MipTexture::MipTexture(const cv::Mat& grey01) : size_(grey01.cols) {
+MipTexture::MipTexture(const cv::Mat& grey01, bool quads) : size_(grey01.cols) {
   CV_Assert(grey01.type() == CV_32FC1 && grey01.rows == grey01.cols && (size_ & (size_ - 1)) == 0);
   while ((1 << log2_size_) < size_) ++log2_size_;
   levels_.push_back(grey01.clone());
@@ -176,6 +48,7 @@ MipTexture::MipTexture(const cv::Mat& grey01) : size_(grey01.cols) {
     levels_.push_back(b);
   }
   mean_ = levels_.back().at<float>(0, 0);
+  if (!quads) return;
   std::size_t total = 0;
   for (const cv::Mat& m : levels_) {
     quad_offset_.push_back(total);
@@ -248,14 +121,14 @@ class CellRemainder {
 };
 }  // namespace
 
-cv::Mat makeProceduralBallast(std::uint64_t seed, int size, double m_per_px) {
+cv::Mat makeProceduralBallast(std::uint64_t seed, int size, double m_per_px, cv::Mat* relief01) {
   // Stones on a jittered grid, one cell per stone of about 45 mm; the texture wraps, so the grid
   // must divide the size.
   const int cells = std::max(4, static_cast<int>(std::lround(size * m_per_px / 0.045)));
   const double cell = static_cast<double>(size) / cells;
   const std::uint64_t key = streamKey(seed, Stream::Stones);
   struct Stone {
-    double x, y, grey, gx, gy;
+    double x, y, grey, gx, gy, height;
   };
   std::vector<Stone> stones(static_cast<std::size_t>(cells) * cells);
   for (int j = 0; j < cells; ++j) {
@@ -270,9 +143,11 @@ cv::Mat makeProceduralBallast(std::uint64_t seed, int size, double m_per_px) {
       const double tilt = 0.35 * uniform01(mix64(h + 5));
       st.gx = tilt * std::cos(ang) / cell;
       st.gy = tilt * std::sin(ang) / cell;
+      st.height = 0.55 + 0.45 * uniform01(mix64(h + 6));
     }
   }
   cv::Mat out(size, size, CV_32FC1);
+  if (relief01) relief01->create(size, size, CV_32FC1);
   const std::uint64_t grain = streamKey(seed, Stream::FineTexture);
   // The 5 x 5 stones around a cell, as the copies nearest to it (wrap-around): the same for all
   // texels of the cell.
@@ -325,8 +200,30 @@ cv::Mat makeProceduralBallast(std::uint64_t seed, int size, double m_per_px) {
           (uniform01(hashKey(grain, static_cast<std::uint64_t>(x), static_cast<std::uint64_t>(y))) -
            0.5);
       row[x] = static_cast<float>(std::clamp(v, 0.0, 1.0));
+      if (relief01) {
+        // A dome per stone: rising from its gap with the stone's own height, flat on top.
+        const double q = std::min(edge / 0.8, 1.0);
+        relief01->ptr<float>(y)[x] = static_cast<float>(best->height * q * (2.0 - q));
+      }
     }
   }
+  return out;
+}
+
+cv::Mat reliefFromBrightness(const cv::Mat& grey01, double smooth_px) {
+  cv::Mat smooth;
+  // Wrap-around smoothing: the texture tiles.
+  const int pad = static_cast<int>(std::ceil(4.0 * smooth_px)) + 1;
+  cv::Mat padded;
+  cv::copyMakeBorder(grey01, padded, pad, pad, pad, pad, cv::BORDER_WRAP);
+  cv::GaussianBlur(padded, smooth, cv::Size(0, 0), smooth_px, smooth_px, cv::BORDER_REPLICATE);
+  smooth = smooth(cv::Rect(pad, pad, grey01.cols, grey01.rows)).clone();
+  std::vector<float> v(smooth.begin<float>(), smooth.end<float>());
+  std::sort(v.begin(), v.end());
+  const float lo = v[v.size() * 2 / 100], hi = v[v.size() * 98 / 100];
+  cv::Mat out;
+  smooth.convertTo(out, CV_32FC1, hi > lo ? 1.0 / (hi - lo) : 0.0, hi > lo ? -lo / (hi - lo) : 0.5);
+  cv::min(cv::max(out, 0.0), 1.0, out);
   return out;
 }
 
@@ -345,7 +242,8 @@ Expected<cv::Mat> loadTextureImage(const std::filesystem::path& file) {
   return out;
 }
 
-TrackBed::TrackBed(const cv::Mat& texture01, std::uint64_t seed, TrackBedParams params)
+TrackBed::TrackBed(const cv::Mat& texture01, std::uint64_t seed, TrackBedParams params,
+                   const cv::Mat& relief01)
     : texture_(texture01),
       tile_key_(streamKey(seed, Stream::TileTransform)),
       params_(std::move(params)),
@@ -370,62 +268,10 @@ TrackBed::TrackBed(const cv::Mat& texture01, std::uint64_t seed, TrackBedParams 
     q.full = 1.0 + (z.light - 1.0) * 1.0;  // the formula where both edges are at 1
     zones_.push_back(q);
   }
+  init3d(texture01, relief01, seed);
 }
 
 namespace {
-// Fraction of [x - w/2, x + w/2] covered by [a, b].
-double coverage(double x, double w, double a, double b) {
-  if (w <= 1e-12) return (x >= a && x < b) ? 1.0 : 0.0;
-  const double lo = std::max(x - 0.5 * w, a), hi = std::min(x + 0.5 * w, b);
-  return std::max(0.0, hi - lo) / w;
-}
-
-// coverage() for every x in [xmin, xmax] when it is the same for all of them (0 or 1), else -1.
-double coverageConst(double xmin, double xmax, double w, double a, double b) {
-  if (w <= 1e-12) {
-    if (xmin >= a && xmax < b) return 1.0;
-    if (xmax < a || xmin >= b) return 0.0;
-    return -1.0;
-  }
-  const double lo = xmin - 0.5 * w, hi = xmax + 0.5 * w;
-  if (hi <= a || lo >= b) return 0.0;
-  if (lo >= a && hi <= b) return 1.0;
-  return -1.0;
-}
-
-// Bars of width `bar` centred at k * period: t + bar/2 = k * period + r, r in [0, period).
-inline double barPhase(double t, double period, double bar, double& k) {
-  k = fastFloor((t + 0.5 * bar) / period);
-  return t + 0.5 * bar - k * period;
-}
-
-// Fraction of [x - w/2, x + w/2] covered by bars of width `bar` centred at k * period.
-double periodicCoverage(double x, double w, double period, double bar) {
-  auto covered = [&](double t) {  // measure of bars in (-inf, t] minus a linear part: integral
-    double k = 0.0;
-    const double r = barPhase(t, period, bar, k);
-    return k * bar + std::min(r, bar);
-  };
-  if (w <= 1e-12) {
-    double k = 0.0;
-    return barPhase(x, period, bar, k) < bar ? 1.0 : 0.0;
-  }
-  return (covered(x + 0.5 * w) - covered(x - 0.5 * w)) / w;
-}
-
-// periodicCoverage() for every x in [xmin, xmax] when it is the same for all (0 or 1), else -1:
-// the whole span lies in one bar or in one gap.
-double periodicCoverageConst(double xmin, double xmax, double w, double period, double bar) {
-  const double lo = w <= 1e-12 ? xmin : xmin - 0.5 * w;
-  const double hi = w <= 1e-12 ? xmax : xmax + 0.5 * w;
-  double k0 = 0.0, k1 = 0.0;
-  const double r0 = barPhase(lo, period, bar, k0), r1 = barPhase(hi, period, bar, k1);
-  if (k0 != k1) return -1.0;
-  if (r0 >= bar && r1 >= bar) return 0.0;
-  if (r0 < bar && r1 < bar) return 1.0;
-  return -1.0;
-}
-
 double smoothStep(double x) {
   x = std::clamp(x, 0.0, 1.0);
   return x * x * (3.0 - 2.0 * x);
@@ -439,6 +285,8 @@ struct TrackBed::Setup {
   int low = -2;  // -2: per sample, -1: none, else the index of the low-texture range
   double sleeper = -1.0;
   double rail = -1.0;
+  double band = -1.0;   // worn or rusty rails: coverage of the running bands
+  double rail_c = 0.0;  // lateral position of the rail heads' centres
   bool light_const = false;
   double light = 1.0;     // if light_const
   bool one_tile = false;  // all samples in tile (cache.ti, cache.tj)
@@ -463,6 +311,30 @@ float TrackBed::light(double s) const {
   return static_cast<float>(lightAt(s));
 }
 
+bool TrackBed::lightConstant(double s_lo, double s_hi, double& light) const {
+  for (const Zone& z : zones_) {
+    auto category = [&z](double x) {
+      if (x <= z.out_lo) return 0;
+      if (x >= z.out_hi) return 1;
+      if (x >= z.in_lo && x <= z.in_hi) return 2;
+      return 3;
+    };
+    const int c = category(s_lo);
+    if (c == 3 || c != category(s_hi)) return false;
+  }
+  light = lightAt(s_lo);
+  return true;
+}
+
+int TrackBed::lowTextureIndex(double s_lo, double s_hi) const {
+  for (std::size_t i = 0; i < params_.low_texture.size(); ++i) {
+    const auto& lt = params_.low_texture[i];
+    if (s_hi < lt.start_s || s_lo >= lt.end_s) continue;
+    return (s_lo >= lt.start_s && s_hi < lt.end_s) ? static_cast<int>(i) : -2;
+  }
+  return -1;
+}
+
 // The transform of texture tile (ti, tj): one of the eight symmetries of the square, and an
 // offset, so that no two tiles are alike.
 void TrackBed::tile(double ti, double tj, ShadeCache& cache) const {
@@ -483,19 +355,9 @@ void TrackBed::tile(double ti, double tj, ShadeCache& cache) const {
 // The ballast at one sample, the tile found per sample.
 [[gnu::always_inline]] inline float TrackBed::ballast(double s, double d, const Setup& st,
                                                       ShadeCache& cache) const {
-  const double n = texture_.size(), inv_n = 1.0 / n;
-  const double tx = s * texels_per_m_, ty = d * texels_per_m_;
-  double fi = 0.0, fj = 0.0;
-  if (std::abs(tx) < 0x1p60 && std::abs(ty) < 0x1p60) {  // else garbage, but no overflow
-    fi = fastFloor(tx * inv_n);
-    fj = fastFloor(ty * inv_n);
-  }
-  if (!(fi == cache.ti && fj == cache.tj)) tile(fi, fj, cache);
-  double u = tx - fi * n, v = ty - fj * n;
-  if (cache.flip_u) u = n - u;
-  if (cache.flip_v) v = n - v;
-  if (cache.swap) std::swap(u, v);
-  return sampleLevels(st.levels, levelCoordinates(st.levels, u + cache.off_u, v + cache.off_v));
+  double u = 0.0, v = 0.0;
+  texel(s, d, cache, u, v);
+  return sampleLevels(st.levels, levelCoordinates(st.levels, u, v));
 }
 
 [[gnu::always_inline]] inline double TrackBed::surface(double s, double d, const Setup& st,
@@ -526,13 +388,30 @@ void TrackBed::tile(double ti, double tj, ShadeCache& cache) const {
     if (c != 0.0) r += c * ((0.62 + 0.08 * (b - mean)) - r);
   }
   if (params_.rails) {
+    const double rc = st.rail_c;
     double c = st.rail;
     if (c < 0.0) {
       const double hw = 0.5 * params_.rail_head_width_m;
-      c = coverage(d, st.wd, rail_centre_ - hw, rail_centre_ + hw) +
-          coverage(d, st.wd, -rail_centre_ - hw, -rail_centre_ + hw);
+      c = coverage(d, st.wd, rc - hw, rc + hw) + coverage(d, st.wd, -rc - hw, -rc + hw);
     }
-    if (c != 0.0) r += c * ((0.86 + 0.1 * (b - mean)) - r);
+    if (c != 0.0) {
+      const RailWear wear = params_.design.rail_wear;
+      if (wear == RailWear::new_rail) {
+        r += c * ((0.86 + 0.1 * (b - mean)) - r);
+      } else {
+        // The head off the running band, then the band (toward the gauge side).
+        const WearLook look = wearLook(wear);
+        double cb = st.band;
+        if (cb < 0.0) {
+          const double o = rc - kBandOffset;
+          cb = coverage(d, st.wd, o - look.band_half, o + look.band_half) +
+               coverage(d, st.wd, -o - look.band_half, -o + look.band_half);
+        }
+        const double off = look.off + look.off_grain * (b - mean);
+        r += c * (off - r);
+        if (cb != 0.0) r += cb * ((look.band + look.band_grain * (b - mean)) - off);
+      }
+    }
   }
   return r;
 }
@@ -544,6 +423,7 @@ float TrackBed::reflectance(double s, double d, const Footprint& f) const {
   st.low = -2;
   st.sleeper = -1.0;
   st.rail = -1.0;
+  st.band = -1.0;
   return static_cast<float>(surface(s, d, st, cache));
 }
 
@@ -596,9 +476,19 @@ void TrackBed::setup(const double* s, const double* d, int count, const Footprin
   }
   if (params_.rails) {
     const double hw = 0.5 * params_.rail_head_width_m;
-    const double a = coverageConst(dmin, dmax, f.wd, rail_centre_ - hw, rail_centre_ + hw);
-    const double b = coverageConst(dmin, dmax, f.wd, -rail_centre_ - hw, -rail_centre_ + hw);
+    const double rc = railCentre(smin);
+    st.rail_c = rc;
+    const double a = coverageConst(dmin, dmax, f.wd, rc - hw, rc + hw);
+    const double b = coverageConst(dmin, dmax, f.wd, -rc - hw, -rc + hw);
     st.rail = (a < 0.0 || b < 0.0) ? -1.0 : a + b;
+    st.band = 0.0;
+    if (params_.design.rail_wear != RailWear::new_rail && st.rail != 0.0) {
+      const WearLook look = wearLook(params_.design.rail_wear);
+      const double o = rc - kBandOffset;
+      const double ba = coverageConst(dmin, dmax, f.wd, o - look.band_half, o + look.band_half);
+      const double bb = coverageConst(dmin, dmax, f.wd, -o - look.band_half, -o + look.band_half);
+      st.band = (ba < 0.0 || bb < 0.0) ? -1.0 : ba + bb;
+    }
   }
   st.light_const = true;
   for (const Zone& z : zones_) {
@@ -647,7 +537,8 @@ double TrackBed::shadeSum(const double* s, const double* d, int count, const Foo
   if (count <= 0) return 0.0;
   Setup st;
   setup(s, d, count, f, st, cache);
-  if (!(st.light_const && st.low != -2 && st.sleeper >= 0.0 && st.rail >= 0.0)) {
+  const bool plain_rails = params_.design.rail_wear == RailWear::new_rail || st.rail == 0.0;
+  if (!(st.light_const && st.low != -2 && st.sleeper >= 0.0 && st.rail >= 0.0 && plain_rails)) {
     double acc = 0.0;
     if (st.light_const) {
       const auto l = static_cast<float>(st.light);
