@@ -223,6 +223,10 @@ Expected<KeyframeCorrelator> KeyframeCorrelator::create(const TopViewGeometry& g
         "rectified region with a border");
   k.template_rect_ = cv::Rect(0, 0, tw, th);
   k.template_.create(th, tw, CV_32FC1);
+  k.search_coef_buffer_.create(geometry.rows, geometry.cols, CV_32FC1);
+  k.search_half_buffer_.create(geometry.rows / 2, geometry.cols / 2, CV_32FC1);
+  k.score_buffer_.create(geometry.rows / 2, geometry.cols / 2, CV_32FC1);
+  k.spline_work_.reserve(static_cast<std::size_t>(geometry.cols));
   const auto pixels = static_cast<std::size_t>(tw) * static_cast<std::size_t>(th);
   k.magnitude_.reserve(pixels);
   k.tmpl_index_.reserve(pixels);
@@ -377,8 +381,10 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   // The SSD runs at half resolution (2 x 2 averages; a quarter of the cost and the peak is
   // still found to a fraction of a pixel); the refinement works at full resolution.
   const cv::Rect even(clipped.x, clipped.y, clipped.width & ~1, clipped.height & ~1);
-  cv::resize(top(even), search_half_, cv::Size(even.width / 2, even.height / 2), 0, 0,
-             cv::INTER_AREA);
+  search_half_ = search_half_buffer_(cv::Rect(0, 0, even.width / 2, even.height / 2));
+  cv::resize(top(even), search_half_, search_half_.size(), 0, 0, cv::INTER_AREA);
+  score_ = score_buffer_(cv::Rect(0, 0, search_half_.cols - template_half_.cols + 1,
+                                  search_half_.rows - template_half_.rows + 1));
   normalisedCorrelation(search_half_, template_half_, score_);
   // Equal peaks (a periodic texture) go to the one nearest the band's centre, so that the
   // ambiguity check below sees the others; a total order, whatever the rounding.
@@ -509,6 +515,7 @@ ShiftMeasurement KeyframeCorrelator::measure(const cv::Mat& top,
   } else {
     // Gauss-Newton on the ground shift, the frame's gain and offset (Lucas-Kanade, forward
     // additive), sampling this frame by its interpolating cubic spline.
+    search_coef_ = search_coef_buffer_(cv::Rect(0, 0, clipped.width, clipped.height));
     splineCoefficients(top(clipped), search_coef_, spline_work_);
     const Eigen::Vector2d origin(clipped.x, clipped.y);
     Eigen::Matrix4d H = Eigen::Matrix4d::Zero();

@@ -88,6 +88,9 @@ class KeyframeCorrelator {
   cv::Rect template_rect_;  // in the keyframe's top view
   cv::Mat template_;        // CV_32F
   Eigen::Matrix3d keyframe_to_ground_ = Eigen::Matrix3d::Identity();
+  // The searched area's size follows the predicted shift's uncertainty; these views into
+  // buffers of the whole top view's size keep the loop free of allocations whatever it is.
+  cv::Mat search_coef_buffer_, search_half_buffer_, score_buffer_;
   cv::Mat search_coef_;  // spline coefficients of the searched area
   std::vector<float> spline_work_;
   double last_gain_ = 1.0, last_offset_ = 0.0;

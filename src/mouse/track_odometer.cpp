@@ -22,6 +22,8 @@ constexpr double kSlow_mps = 0.3;
 // that agree.
 constexpr double kRaisedAbove = 0.7;
 constexpr double kFlushBelow = 0.5;
+// Rows beside a keyframe's patch (both rails) below which its own construction is not read.
+constexpr int kMinPatchRows = 6;
 constexpr int kConstructionFrames = 5;
 constexpr double kHeadWidthGain = 0.05;  // per valid frame: a mean over about 20 frames
 
@@ -126,6 +128,29 @@ TrackConstruction TrackOdometer::updateConstruction(const TrackPose& pose) {
   return construction_;
 }
 
+void TrackOdometer::decideKeyframePatch(const TrackPose& pose, TemplatePlace place) {
+  const TopViewGeometry& g = rectifier_.geometry();
+  const cv::Rect area = correlator_.templateArea(place);
+  keyframe_far_m_ = g.ahead_max_m - area.y * g.gsd_m;
+  keyframe_near_m_ = g.ahead_max_m - (area.y + area.height) * g.gsd_m;
+  keyframe_construction_ = construction_;
+  keyframe_mixed_ = false;
+  if (!track_.construction_auto) return;
+  int rows = 0;
+  const double step = pose.raisedStepBetween(keyframe_near_m_, keyframe_far_m_, rows);
+  if (!pose.valid || rows < kMinPatchRows) {
+    // Nothing measured beside the patch: the view's construction, unsure until one is known.
+    keyframe_mixed_ = !construction_known_;
+    return;
+  }
+  if (step > kRaisedAbove)
+    keyframe_construction_ = track_.raised_construction;
+  else if (step < kFlushBelow)
+    keyframe_construction_ = TrackConstruction::flush;
+  else
+    keyframe_mixed_ = true;
+}
+
 OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
                                         const cv::Mat& image) {
   const std::int64_t t0 = nowNs();
@@ -152,7 +177,8 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   updateConstruction(e.pose);
   const std::int64_t t1 = nowNs();
   const TopViewGeometry& g = rectifier_.geometry();
-  if (!started_ || !correlator_.hasKeyframe()) keyframe_construction_ = construction_;
+  if (!started_) decideKeyframePatch(e.pose, TemplatePlace::Middle);
+  if (started_ && !correlator_.hasKeyframe()) decideKeyframePatch(e.pose, placeFor(last_v_));
   Eigen::Matrix3d Q =
       topViewToGround(g, rectifier_.camera().mount, bedMount(e.pose.mount, keyframe_construction_));
   // Only what the correlator will read is rectified (the whole view on request).
@@ -248,18 +274,22 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     // The shift's variance: the correlation's own, plus the rail pose's uncertainty moving
     // the view of this frame and of the keyframe (independent fits).
     var_shift = m.cov_m2(0, 0) + 2.0 * poseVariance(e.pose, correlator_.templateCentreGround().x());
-    // Rails that read otherwise than the keyframe's construction (a level crossing begins, or
-    // the reading is unsure): the patch may lie at either depth.
-    const bool decisive =
-        e.pose.valid && (e.pose.raised_step > kRaisedAbove || e.pose.raised_step < kFlushBelow);
+    // A patch whose rails read neither raised nor flush, or that this frame's rails beside it
+    // (it has come nearer) read otherwise than when it was taken: it may lie at either depth.
     if (track_.construction_auto) {
-      // Not yet told: either depth; told otherwise than the keyframe: the seen one's.
       TrackConstruction seen = keyframe_construction_;
-      if (!construction_known_)
-        seen = keyframe_construction_ == TrackConstruction::flush ? track_.raised_construction
-                                                                  : TrackConstruction::flush;
-      else if (decisive)
-        seen = e.construction_seen ? track_.raised_construction : TrackConstruction::flush;
+      const TrackConstruction other = keyframe_construction_ == TrackConstruction::flush
+                                          ? track_.raised_construction
+                                          : TrackConstruction::flush;
+      int rows = 0;
+      const double now = e.pose.raisedStepBetween(keyframe_near_m_ - m.shift_m.x(),
+                                                  keyframe_far_m_ - m.shift_m.x(), rows);
+      const bool decisive =
+          e.pose.valid && rows >= kMinPatchRows && (now > kRaisedAbove || now < kFlushBelow);
+      const bool raised_now = now > kRaisedAbove;
+      if (keyframe_mixed_ ||
+          (decisive && raised_now != (keyframe_construction_ != TrackConstruction::flush)))
+        seen = other;
       const double dd =
           track_.depthOf(seen).depth_m - track_.depthOf(keyframe_construction_).depth_m;
       const double rel =
@@ -335,11 +365,11 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   // the view; else this frame becomes the keyframe.
   const Eigen::Vector2d next = last_shift_ + Eigen::Vector2d(e.v_mps, last_lat_v_) * dt * 1.5;
   if (!correlator_.fits(Q, next, band + 2.0)) {
-    if (construction_ != keyframe_construction_) {
-      keyframe_construction_ = construction_;
+    const TrackConstruction before = keyframe_construction_;
+    decideKeyframePatch(e.pose, placeFor(e.v_mps));
+    if (keyframe_construction_ != before)
       Q = topViewToGround(g, rectifier_.camera().mount,
                           bedMount(e.pose.mount, keyframe_construction_));
-    }
     keyframe_s_ = s_measured;
     keyframe_var_s_ = e.var_s;
     last_shift_.setZero();

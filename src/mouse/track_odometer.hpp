@@ -93,6 +93,11 @@ class TrackOdometer {
   // of the keyframe's patch of bed is what its shifts are scaled with.
   TrackConstruction construction_ = TrackConstruction::ballasted;
   TrackConstruction keyframe_construction_ = TrackConstruction::ballasted;
+  // The keyframe's patch: the ground range it covers (m ahead, nominal) and whether its rails
+  // read neither raised nor flush (it straddles the edge of a level crossing, or the reading
+  // is unsure): then its depth is either construction's.
+  double keyframe_near_m_ = 0.0, keyframe_far_m_ = 0.0;
+  bool keyframe_mixed_ = false;
   int construction_votes_ = 0;  // consecutive frames whose rails disagree with construction_
   bool construction_known_ = false;
   bool keyframe_pose_valid_ = false;  // the keyframe was taken with a valid rail pose
@@ -100,6 +105,9 @@ class TrackOdometer {
   double gauge_fit_m_ = 1.435;        // the gauge the rail fit assumes between its edges
   double correctForHeadWidth(TrackPose& pose);  // returns the edges' inset used
   TrackConstruction updateConstruction(const TrackPose& pose);
+  // Decides the construction of the patch a keyframe at `place` takes, from the rails beside
+  // that patch (TrackPose::raisedStepBetween); sets keyframe_construction_, _mixed_ and range.
+  void decideKeyframePatch(const TrackPose& pose, TemplatePlace place);
   Mount bedMount(const Mount& rails, TrackConstruction c) const;
   OdometryCounters counters_;
   // Motion state.

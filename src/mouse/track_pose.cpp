@@ -86,7 +86,22 @@ constexpr double kHeadWidthPrior = 1.0;  // px^2 / m^2: negligible beside one ed
 constexpr int kFootFirstBin = 3;         // 15 mm: past the blur of the gauge face's own edge
 constexpr int kFootSteelEndBin = 11;     // 55 mm
 constexpr int kFootBedBin = 20;          // 100 mm
-constexpr double kFootNearM = 3.5, kFootFarM = 12.0;  // rails resolved well enough
+constexpr double kFootNearM = TrackPose::kRaisedNearM;  // rails resolved well enough
+constexpr double kFootFarM = TrackPose::kRaisedFarM;
+static_assert(TrackPose::kRaisedBands * TrackPose::kRaisedBandM >= kFootFarM - kFootNearM);
+
+// The foot's steel (15 .. 55 mm inside the gauge face) against the bed beyond it (100 .. 200
+// mm) of one rail's summed profile over n rows. Fixed bands, not the best split: the best of
+// many splits finds a step in any texture.
+double footStep(const std::array<double, TrackPoseEstimator::kFootBins>& prof, int n) {
+  auto mean = [&](int a, int b) {
+    double sum = 0.0;
+    for (int k = a; k < b; ++k) sum += prof[static_cast<std::size_t>(k)];
+    return sum / (b - a) / n;
+  };
+  return std::abs(mean(kFootFirstBin, kFootSteelEndBin) -
+                  mean(kFootBedBin, TrackPoseEstimator::kFootBins));
+}
 
 }  // namespace
 
@@ -94,8 +109,9 @@ void TrackPoseEstimator::measureRailFoot(const cv::Mat& raw, TrackPose& pose) {
   const Eigen::Matrix3d R = cameraToVehicle(pose.mount);
   const Eigen::Vector3d C = cameraCentreInVehicle(pose.mount);
   const double half_gauge = 0.5 * params_.gauge_m;
-  for (auto& p : foot_profile_) p.fill(0.0);
-  std::array<int, 2> rows{0, 0};
+  for (auto& band : foot_profile_)
+    for (auto& p : band) p.fill(0.0);
+  for (auto& r : foot_rows_) r = {0, 0};
   std::array<double, kFootBins> line{};
   for (const int v : rows_) {
     // The ground point of this row on the track centre line, then along the row's x.
@@ -103,7 +119,9 @@ void TrackPoseEstimator::measureRailFoot(const cv::Mat& raw, TrackPose& pose) {
     const Eigen::Vector3d ray = R * Eigen::Vector3d(xn.x(), xn.y(), 1.0);
     if (!(ray.z() < -1e-6)) continue;
     const double x = C.x() - C.z() / ray.z() * ray.x();
-    if (x < kFootNearM || x > kFootFarM) continue;
+    if (x < kFootNearM || x >= kFootFarM) continue;
+    const auto band = static_cast<std::size_t>(std::min(
+        TrackPose::kRaisedBands - 1, static_cast<int>((x - kFootNearM) / TrackPose::kRaisedBandM)));
     for (int side = 0; side < 2; ++side) {
       const int sgn = side == 0 ? +1 : -1;
       bool inside = true;
@@ -134,35 +152,50 @@ void TrackPoseEstimator::measureRailFoot(const cv::Mat& raw, TrackPose& pose) {
       const double mean = sum / n;
       const double sd = std::sqrt(std::max(0.0, sum2 / n - mean * mean));
       if (!(sd > 1e-6)) continue;
+      auto& prof = foot_profile_[band][static_cast<std::size_t>(side)];
       for (int k = kFootFirstBin; k < kFootBins; ++k)
-        foot_profile_[static_cast<std::size_t>(side)][static_cast<std::size_t>(k)] +=
-            (line[static_cast<std::size_t>(k)] - mean) / sd;
-      ++rows[static_cast<std::size_t>(side)];
+        prof[static_cast<std::size_t>(k)] += (line[static_cast<std::size_t>(k)] - mean) / sd;
+      ++foot_rows_[band][static_cast<std::size_t>(side)];
     }
   }
-  // The foot's steel (15 .. 55 mm inside the gauge face) against the bed beyond it (100 .. 200
-  // mm), per rail; the weaker rail decides. Fixed bands, not the best split: the best of many
-  // splits finds a step in any texture.
+  // Per band and over all of them; per rail, the weaker rail decides.
+  std::array<FootProfile, 2> all{};
+  std::array<int, 2> all_rows{0, 0};
+  for (int b = 0; b < TrackPose::kRaisedBands; ++b) {
+    const auto bi = static_cast<std::size_t>(b);
+    double step = std::numeric_limits<double>::infinity();
+    for (std::size_t side = 0; side < 2; ++side) {
+      const int n = foot_rows_[bi][side];
+      for (int k = 0; k < kFootBins; ++k)
+        all[side][static_cast<std::size_t>(k)] +=
+            foot_profile_[bi][side][static_cast<std::size_t>(k)];
+      all_rows[side] += n;
+      step = n == 0 ? 0.0 : std::min(step, footStep(foot_profile_[bi][side], n));
+    }
+    const int rows = std::min(foot_rows_[bi][0], foot_rows_[bi][1]);
+    pose.raised_band_step[bi] = rows > 0 ? static_cast<float>(step) : 0.0f;
+    pose.raised_band_rows[bi] = static_cast<std::uint8_t>(std::min(rows, 255));
+  }
   double step = std::numeric_limits<double>::infinity();
-  for (int side = 0; side < 2; ++side) {
-    const int n = rows[static_cast<std::size_t>(side)];
-    if (n == 0) {
-      step = 0.0;
-      break;
-    }
-    const auto& prof = foot_profile_[static_cast<std::size_t>(side)];
-    auto mean = [&](int a, int b) {
-      double sum = 0.0;
-      for (int k = a; k < b; ++k) sum += prof[static_cast<std::size_t>(k)];
-      return sum / (b - a) / n;
-    };
-    step = std::min(step,
-                    std::abs(mean(kFootFirstBin, kFootSteelEndBin) - mean(kFootBedBin, kFootBins)));
-  }
+  for (std::size_t side = 0; side < 2; ++side)
+    step = all_rows[side] == 0 ? 0.0 : std::min(step, footStep(all[side], all_rows[side]));
   const double offset = 0.5 * (kFootSteelEndBin + kFootBedBin) * kFootBinM;
   pose.raised_step = std::isfinite(step) ? step : 0.0;
   pose.raised_offset_m = offset;
-  pose.raised_rows = std::min(rows[0], rows[1]);
+  pose.raised_rows = std::min(all_rows[0], all_rows[1]);
+}
+
+double TrackPose::raisedStepBetween(double near_m, double far_m, int& rows) const {
+  double sum = 0.0;
+  rows = 0;
+  for (int b = 0; b < kRaisedBands; ++b) {
+    const double lo = kRaisedNearM + b * kRaisedBandM, hi = lo + kRaisedBandM;
+    if (hi <= near_m || lo >= far_m) continue;
+    const int n = raised_band_rows[static_cast<std::size_t>(b)];
+    sum += n * static_cast<double>(raised_band_step[static_cast<std::size_t>(b)]);
+    rows += n;
+  }
+  return rows > 0 ? sum / rows : 0.0;
 }
 
 Eigen::Matrix3d topViewToGround(const TopViewGeometry& g, const Mount& nominal,

@@ -6,6 +6,7 @@
 // in transition curves) is fitted too, so that curves do not read as yaw or pitch.
 #include <Eigen/Core>
 #include <array>
+#include <cstdint>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -38,6 +39,16 @@ struct TrackPose {
   double raised_step = 0.0;
   double raised_offset_m = 0.0;
   int raised_rows = 0;  // rows that went into it
+  // The same step in bands of kRaisedBandM along the track from kRaisedNearM ahead, so that a
+  // patch of the bed can be told apart from the rest of the view (a level crossing begins inside
+  // it). Rows per band: the fewer of the two rails'; 0 where nothing was measured.
+  static constexpr double kRaisedNearM = 3.5, kRaisedFarM = 12.0, kRaisedBandM = 1.0;
+  static constexpr int kRaisedBands = 9;  // ceil((far - near) / band)
+  std::array<float, kRaisedBands> raised_band_step{};
+  std::array<std::uint8_t, kRaisedBands> raised_band_rows{};
+  // The rows-weighted step of the bands that overlap [near_m, far_m] ahead; rows: how many rows
+  // went into it (0: none measured there).
+  double raisedStepBetween(double near_m, double far_m, int& rows) const;
 };
 
 struct TrackPoseParams {
@@ -51,6 +62,7 @@ struct TrackPoseParams {
 
 class TrackPoseEstimator {
  public:
+  static constexpr int kFootBins = 41;  // the rail foot's cross profile: 0 .. 0.2 m in 5 mm
   TrackPoseEstimator(const CameraModel& camera, const TopViewGeometry& region,
                      const TrackPoseParams& params);
   // raw: the camera image (CV_8UC1 / CV_16UC1). Starts from the last valid pose.
@@ -78,10 +90,11 @@ class TrackPoseEstimator {
   // Work buffers, kept between frames so that the steady state does not allocate.
   std::vector<double> residuals_, sorted_, r0_, r1_;
   std::vector<char> inlier_;
-  // Cross profiles inside each rail's gauge face, per rail: sums over rows of normalised
-  // brightness at kFootBins offsets.
-  static constexpr int kFootBins = 41;  // 0 .. 0.2 m in 5 mm
-  std::array<std::array<double, kFootBins>, 2> foot_profile_{};
+  // Cross profiles inside each rail's gauge face, per band along the track and per rail: sums
+  // over rows of normalised brightness at kFootBins offsets.
+  using FootProfile = std::array<double, kFootBins>;
+  std::array<std::array<FootProfile, 2>, TrackPose::kRaisedBands> foot_profile_{};
+  std::array<std::array<int, 2>, TrackPose::kRaisedBands> foot_rows_{};
   TrackPose last_;
   bool have_last_ = false;
 };

@@ -271,14 +271,28 @@ struct RenderedCut {
   std::vector<std::int64_t> numbers;
 };
 
+// The bed a cut is rendered on. The scenario's own (ballasted, worn rails, gauge wandering 1.5 mm)
+// unless said. The tests of the estimators' mechanics take flush track with new rails at the exact
+// gauge, so that what they measure is the mechanics (following the body, the transition, the
+// keyframes); the raised bed's own errors are measured against the error budget below.
+struct Bed {
+  std::optional<sim::Construction> construction;
+  std::optional<sim::RailWear> rail_wear;
+  std::optional<double> gauge_wander_mm;
+};
+const Bed kFlatExactTrack{sim::Construction::flush, sim::RailWear::new_rail, 0.0};
+
 RenderedCut render(const Config& cfg, const std::string& scenario, double start_s, int frames,
-                   std::optional<double> speed_kmh = std::nullopt) {
+                   std::optional<double> speed_kmh = std::nullopt, const Bed& bed = {}) {
   auto sc = sim::builtinScenario(scenario);
   EXPECT_TRUE(sc);
   sim::ScenarioOverrides o;
   o.start_s = start_s;
   o.frames = frames;
   o.speed_kmh = speed_kmh;
+  o.construction = bed.construction;
+  o.rail_wear = bed.rail_wear;
+  o.gauge_wander_mm = bed.gauge_wander_mm;
   EXPECT_TRUE(sim::applyOverrides(*sc, o, cfg.track.rate_hz));
   auto s = sim::TrackSimulation::create(cfg, *sc, {});
   EXPECT_TRUE(s);
@@ -296,7 +310,7 @@ RenderedCut render(const Config& cfg, const std::string& scenario, double start_
 
 TEST(TrackPoseEstimator, FollowsBodyPitchAndBounce) {
   const Config cfg = defaultConfig();
-  const RenderedCut cut = render(cfg, "cruise-80", 1.0, 3);
+  const RenderedCut cut = render(cfg, "cruise-80", 1.0, 3, std::nullopt, kFlatExactTrack);
   auto rect = Rectifier::create(cfg.track.model, cfg.rectified);
   ASSERT_TRUE(rect);
   TrackPoseParams params;
@@ -323,7 +337,8 @@ TEST(TrackPoseEstimator, FollowsBodyPitchAndBounce) {
 // curvature at the vehicle and its rate.
 TEST(TrackPoseEstimator, ReadsTheCurvatureAtTheVehicleAndItsRateInATransition) {
   const Config cfg = smallCameraConfig();
-  const RenderedCut cut = render(cfg, "curve-r800", 5.0, 8);  // 139 m: entry clothoid 120-200 m
+  const RenderedCut cut = render(cfg, "curve-r800", 5.0, 8, std::nullopt,
+                                 kFlatExactTrack);  // 139 m: entry clothoid 120-200 m
   auto rect = Rectifier::create(cfg.track.model, cfg.rectified);
   ASSERT_TRUE(rect);
   TrackPoseParams params;
@@ -352,7 +367,7 @@ TEST(TrackPoseEstimator, ReadsTheCurvatureAtTheVehicleAndItsRateInATransition) {
 
 TEST(TrackOdometer, ShortCruiseWithinDistanceBoundAndDeterministic) {
   const Config cfg = smallCameraConfig();
-  const RenderedCut cut = render(cfg, "cruise-80", 2.0, 40);
+  const RenderedCut cut = render(cfg, "cruise-80", 2.0, 40, std::nullopt, kFlatExactTrack);
   auto a = TrackOdometer::create(cfg);
   auto b = TrackOdometer::create(cfg);
   ASSERT_TRUE(a && b);
@@ -380,7 +395,7 @@ TEST(TrackOdometer, ShortCruiseWithinDistanceBoundAndDeterministic) {
 
 TEST(TrackOdometer, ReversingReadsAsNegativeDistanceAndSpeed) {
   const Config cfg = smallCameraConfig();
-  const RenderedCut cut = render(cfg, "cruise-80", 1.0, 24, -30.0);
+  const RenderedCut cut = render(cfg, "cruise-80", 1.0, 24, -30.0, kFlatExactTrack);
   auto od = TrackOdometer::create(cfg);
   ASSERT_TRUE(od);
   const double s0 = cut.sim->groundTruth(cut.numbers.front()).s_m;
@@ -396,6 +411,33 @@ TEST(TrackOdometer, ReversingReadsAsNegativeDistanceAndSpeed) {
   EXPECT_NEAR(e.s_m, travelled, 0.003);
   EXPECT_NEAR(e.v_mps, -30.0 / 3.6, 0.3);
   EXPECT_GE(od->counters().keyframe_switches, 1);
+}
+
+// On the scenario's own bed (ballasted, rail heads worn to a running band 6 mm toward the gauge
+// side, gauge wandering 1.5 mm): the unit tells the rails are raised, scales to the bed, and the
+// distance stays within the scale's error budget (docs/error-budget.md: 1.4 % at one sigma
+// uncalibrated). Measured: +0.7 %, from the band read as the head. A bed left in the rail plane
+// would read 7 % short.
+TEST(TrackOdometer, OnABallastedBedWithWornRailsTheDistanceStaysInTheBudget) {
+  const Config cfg = smallCameraConfig();
+  const RenderedCut cut = render(cfg, "cruise-80", 2.0, 40);
+  auto od = TrackOdometer::create(cfg);
+  ASSERT_TRUE(od);
+  const double s0 = cut.sim->groundTruth(cut.numbers.front()).s_m;
+  OdometryEstimate e;
+  int valid = 0, raised = 0;
+  for (std::size_t i = 0; i < cut.frames.size(); ++i) {
+    e = od->process(cut.numbers[i], cut.sim->captureTimeNs(cut.numbers[i]), cut.frames[i]);
+    valid += e.valid;
+    raised += e.pose.valid && e.pose.raised_step > 0.7;
+  }
+  EXPECT_GE(valid, 37);
+  EXPECT_GE(raised, 38);
+  EXPECT_EQ(e.construction, TrackConstruction::ballasted);
+  EXPECT_NEAR(e.bed_depth_m, cfg.track_bed.depthOf(TrackConstruction::ballasted).depth_m, 1e-12);
+  const double travelled = cut.sim->groundTruth(cut.numbers.back()).s_m - s0;
+  ASSERT_GT(travelled, 14.0);
+  EXPECT_LT(std::abs(e.s_m / travelled - 1.0), 0.015) << e.s_m << " m for " << travelled << " m";
 }
 
 TEST(TrackOdometer, StandstillHoldsTheDistance) {
