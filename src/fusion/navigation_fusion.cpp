@@ -232,20 +232,17 @@ void NavigationFusion::runStep(Step& step, bool first) {
   filter_.predict(obs.t_ns, noise_);
 
   if (obs.has_shift && obs.shift_keyframe == clone_frame_ && obs.shift_keyframe != obs.frame) {
+    // The shift is distance as read: kS moves with it, and the scale errors stay out of it
+    // (they only map the read distance to the true one). A shift that multiplied a scale state
+    // ties it to the speed, which the shifts cannot tell apart: in a consider filter the mean
+    // then drifted off the correlator by up to 1.7 % over 330 m on the 3-D bed.
     const StateVector& x = filter_.x();
-    const int ks = scaleIndex(std::clamp(obs.construction, 0, kScaleStates - 1));
-    const double k = x(ks);
     const double d = x(kS) - x(kKeyframeS);
     MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
-    H(0, kS) = 1.0 + k;
-    H(0, kKeyframeS) = -(1.0 + k);
-    // Until a shift was accepted the filter knows no speed, so the predicted distance is 0 and
-    // the scale's share of it would never enter the position's variance: linearise the first at
-    // the measured shift. After that the prediction is the right point (the Jacobian of the
-    // expected measurement there).
-    H(0, ks) = shifts_accepted_total_ > 0 ? d : (obs.shift_m - x(kShiftBias)) / (1.0 + k);
+    H(0, kS) = 1.0;
+    H(0, kKeyframeS) = -1.0;
     H(0, kShiftBias) = 1.0;
-    const Eigen::Matrix<double, 1, 1> y(obs.shift_m - (1.0 + k) * d - x(kShiftBias));
+    const Eigen::Matrix<double, 1, 1> y(obs.shift_m - d - x(kShiftBias));
     if (first) step.shift_noise_scale = shiftNoiseScale();
     const Eigen::Matrix<double, 1, 1> R(obs.var_shift * step.shift_noise_scale);
     const double hph = (H * filter_.P() * H.transpose())(0, 0);
@@ -368,6 +365,8 @@ void NavigationFusion::runStep(Step& step, bool first) {
     }
   }
 
+  filter_.addReadDistance(std::clamp(obs.construction, 0, kScaleStates - 1),
+                          filter_.x()(kS) - step.before.x()(kS));
   if (obs.keyframe >= 0 && obs.keyframe != clone_frame_) {
     filter_.cloneKeyframe(params_.shift_bias_sigma * params_.shift_bias_sigma);
     clone_frame_ = obs.keyframe;
@@ -385,10 +384,9 @@ void NavigationFusion::applyFix(AppliedFix& f, bool first) {
     if (!offset_started_) {
       f.use = FixUse::start_offset;
     } else {
-      MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
-      H(0, kS) = 1.0;
+      MeasurementMatrix<1> H = trueDistanceJacobian();
       H(0, kChainageOffset) = 1.0;
-      const Eigen::Matrix<double, 1, 1> y(f.fix.s_m - filter_.x()(kS) -
+      const Eigen::Matrix<double, 1, 1> y(f.fix.s_m - trueDistance() -
                                           filter_.x()(kChainageOffset));
       const Eigen::Matrix<double, 1, 1> R(f.fix.var_s);
       const UpdateResult r = filter_.update<1>(H, y, R, gate1_);
@@ -404,9 +402,11 @@ void NavigationFusion::applyFix(AppliedFix& f, bool first) {
         // counted); else start again from this one and wait for another to agree.
         f.use = FixUse::start_offset;
         const OffsetStart& b = start_before_;
-        const double travelled = filter_.x()(kS) - b.s;
+        const double travelled = trueDistance() - b.s;
         const double miss = (f.fix.s_m - b.fix_s) - travelled;
-        const double var = f.fix.var_s + b.fix_var + filter_.P()(kS, kS) + b.var_s;
+        const MeasurementMatrix<1> J = trueDistanceJacobian();
+        const double var =
+            f.fix.var_s + b.fix_var + (J * filter_.P() * J.transpose())(0, 0) + b.var_s;
         if (b.set && miss * miss <= gate1_ * var) {
           confirmed_by_before = true;
         } else {
@@ -416,33 +416,35 @@ void NavigationFusion::applyFix(AppliedFix& f, bool first) {
       }
     }
     if (f.use == FixUse::start_offset) {
-      filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s);
+      const MeasurementMatrix<1> J = trueDistanceJacobian();
+      filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s, trueDistance(), J);
       offset_started_ = true;
       absolute_ = confirmed_by_before;
       start_before_ = start_newest_;
-      start_newest_ = {true, f.fix.s_m, f.fix.var_s, filter_.x()(kS), filter_.P()(kS, kS)};
+      start_newest_ = {true, f.fix.s_m, f.fix.var_s, trueDistance(),
+                       (J * filter_.P() * J.transpose())(0, 0)};
       if (confirmed_by_before) {
         ++counters_.fixes_accepted;
         fix_rejected_run_ = 0;
         last_fix_t_ns_ = f.fix.t_ns;
-        s_at_last_fix_ = filter_.x()(kS);
+        s_at_last_fix_ = trueDistance();
       }
     } else if (f.use == FixUse::update) {
       absolute_ = true;
       ++counters_.fixes_accepted;
       fix_rejected_run_ = 0;
       last_fix_t_ns_ = f.fix.t_ns;
-      s_at_last_fix_ = filter_.x()(kS);
+      s_at_last_fix_ = trueDistance();
     }
     return;
   }
   if (f.use == FixUse::start_offset) {
-    filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s);
+    filter_.initialiseChainageOffset(f.fix.s_m, f.fix.var_s, trueDistance(),
+                                     trueDistanceJacobian());
   } else if (f.use == FixUse::update) {
-    MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
-    H(0, kS) = 1.0;
+    MeasurementMatrix<1> H = trueDistanceJacobian();
     H(0, kChainageOffset) = 1.0;
-    const Eigen::Matrix<double, 1, 1> y(f.fix.s_m - filter_.x()(kS) - filter_.x()(kChainageOffset));
+    const Eigen::Matrix<double, 1, 1> y(f.fix.s_m - trueDistance() - filter_.x()(kChainageOffset));
     const Eigen::Matrix<double, 1, 1> R(f.fix.var_s);
     filter_.update<1>(H, y, R, inf);
   }
@@ -513,30 +515,60 @@ void NavigationFusion::applyDueFixes(std::int64_t current) {
   pending_.resize(kept);
 }
 
+double NavigationFusion::trueDistance() const {
+  const StateVector& x = filter_.x();
+  double s = x(kS);
+  for (int c = 0; c < kScaleStates; ++c) {
+    const double k = x(scaleIndex(c));
+    s -= filter_.readDistance()[static_cast<std::size_t>(c)] * k / (1.0 + k);
+  }
+  return s;
+}
+
+MeasurementMatrix<1> NavigationFusion::trueDistanceJacobian() const {
+  MeasurementMatrix<1> J = MeasurementMatrix<1>::Zero();
+  J(0, kS) = 1.0;
+  for (int c = 0; c < kScaleStates; ++c) {
+    const double k = filter_.x()(scaleIndex(c));
+    J(0, scaleIndex(c)) =
+        -filter_.readDistance()[static_cast<std::size_t>(c)] / ((1.0 + k) * (1.0 + k));
+  }
+  return J;
+}
+
 FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
   const StateVector& x = filter_.x();
   const StateMatrix& P = filter_.P();
   FusedEstimate e;
   e.t_ns = obs.t_ns;
   e.chainage_absolute = absolute_;
+  e.construction = std::clamp(obs.construction, 0, kScaleStates - 1);
+  // True position, speed and acceleration from the motion as read: the position less what the
+  // scale errors added, the speed and acceleration divided by (1 + k) of the construction now.
+  MeasurementMatrix<1> Js = trueDistanceJacobian();
+  e.s_m = trueDistance();
   if (absolute_) {
-    e.s_m = x(kS) + x(kChainageOffset);
-    e.var_s = P(kS, kS) + P(kChainageOffset, kChainageOffset) + 2.0 * P(kS, kChainageOffset);
-    e.cov_sv = P(kS, kV) + P(kChainageOffset, kV);
-  } else {
-    e.s_m = x(kS);
-    e.var_s = P(kS, kS);
-    e.cov_sv = P(kS, kV);
+    Js(0, kChainageOffset) = 1.0;
+    e.s_m += x(kChainageOffset);
   }
-  e.v_mps = x(kV);
-  e.a_mps2 = x(kA);
+  const int ks = scaleIndex(e.construction);
+  const double g = 1.0 / (1.0 + x(ks));
+  MeasurementMatrix<1> Jv = MeasurementMatrix<1>::Zero();
+  Jv(0, kV) = g;
+  Jv(0, ks) = -x(kV) * g * g;
+  MeasurementMatrix<1> Ja = MeasurementMatrix<1>::Zero();
+  Ja(0, kA) = g;
+  Ja(0, ks) = -x(kA) * g * g;
+  e.var_s = (Js * P * Js.transpose())(0, 0);
+  e.cov_sv = (Js * P * Jv.transpose())(0, 0);
+  e.v_mps = x(kV) * g;
+  e.a_mps2 = x(kA) * g;
   e.heading_rad = x(kHeading);
   e.yaw_rate_rps = x(kYawRate);
-  e.var_v = P(kV, kV);
-  e.var_a = P(kA, kA);
+  e.var_v = (Jv * P * Jv.transpose())(0, 0);
+  e.var_a = (Ja * P * Ja.transpose())(0, 0);
   e.var_heading = P(kHeading, kHeading);
   e.var_yaw_rate = P(kYawRate, kYawRate);
-  e.construction = std::clamp(obs.construction, 0, kScaleStates - 1);
   e.scale_error = x(scaleIndex(e.construction));
   e.var_scale = P(scaleIndex(e.construction), scaleIndex(e.construction));
   const double half_s = bound_z_ * std::sqrt(std::max(0.0, e.var_s));
@@ -566,7 +598,7 @@ FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
   e.dead_reckoning_too_long =
       last_shift_t_ns_ < 0 ||
       static_cast<double>(obs.t_ns - last_shift_t_ns_) * 1e-9 > params_.max_dead_reckoning_s;
-  const double travelled = std::abs(x(kS) - s_at_last_fix_);
+  const double travelled = std::abs(trueDistance() - s_at_last_fix_);
   e.bounds_too_wide = half_s > params_.bound_limit_m + params_.bound_limit_fraction * travelled;
   const bool finite = std::isfinite(e.s_m) && std::isfinite(e.v_mps) && std::isfinite(e.var_s) &&
                       std::isfinite(e.var_v);

@@ -176,6 +176,10 @@ class NavigationFusion {
   void rerunAfter(std::int64_t first, std::int64_t current);
   Step* stepAt(std::int64_t index);
   FusedEstimate makeEstimate(const CorrelatorObservation& obs);
+  // The true position since the start (kS as read, less what the scale errors added to the
+  // distance read on each construction) and its Jacobian by the state.
+  double trueDistance() const;
+  MeasurementMatrix<1> trueDistanceJacobian() const;
 
   FusionParams params_;
   ScaleState scale_prior_;

@@ -23,6 +23,7 @@ static_assert(kV == kS + 1 && kA == kS + 2 && kYawRate == kHeading + 1 &&
 
 void TrainMotionFilter::reset(std::int64_t t_ns, const StateVector& x, const StateMatrix& P) {
   t_ns_ = t_ns;
+  read_distance_ = {};
   x_ = x;
   P_ = P;
 }
@@ -109,13 +110,15 @@ void TrainMotionFilter::cloneHeading() {
   P_(kKeyframeHeading, kKeyframeHeading) = P_(kHeading, kHeading);
 }
 
-void TrainMotionFilter::initialiseChainageOffset(double fix_s_m, double fix_var) {
-  x_(kChainageOffset) = fix_s_m - x_(kS);
+void TrainMotionFilter::initialiseChainageOffset(double fix_s_m, double fix_var, double value,
+                                                 const MeasurementMatrix<1>& J) {
+  x_(kChainageOffset) = fix_s_m - value;
+  const Eigen::Matrix<double, 1, kStateSize> JP = J * P_;
   for (int j = 0; j < kStateSize; ++j) {
     if (j == kChainageOffset) continue;
-    P_(kChainageOffset, j) = P_(j, kChainageOffset) = -P_(kS, j);
+    P_(kChainageOffset, j) = P_(j, kChainageOffset) = -JP(0, j);
   }
-  P_(kChainageOffset, kChainageOffset) = P_(kS, kS) + fix_var;
+  P_(kChainageOffset, kChainageOffset) = (JP * J.transpose())(0, 0) + fix_var;
 }
 
 }  // namespace trainmouse::fusion

@@ -4,22 +4,25 @@
 // heading by the curvature of the track under it, which transition curves change linearly.
 // Fixed-size Eigen types only: predict and update never allocate.
 #include <Eigen/Core>
+#include <array>
 #include <cstdint>
 
 namespace trainmouse::fusion {
 
 // NOLINTNEXTLINE(performance-enum-size): indexes Eigen matrices, whose index type is int
 enum StateIndex : int {
-  kS = 0,     // along-track position since the start of the run, m
-  kV,         // speed, m/s, forward positive
-  kA,         // acceleration, m/s^2
+  kS = 0,     // along-track position since the start of the run as read, m (see kScaleFlush)
+  kV,         // speed as read, m/s, forward positive
+  kA,         // acceleration as read, m/s^2
   kHeading,   // planar heading relative to the start of the run, rad
   kYawRate,   // rad/s
   kYawAccel,  // rad/s^2: a transition curve is a ramp of the yaw rate
   // Relative error of the correlator's distance scale, one per track construction (flush,
   // ballasted, slab: the bed's depth below the rails differs): it reads (1 + k) * true. They
   // share the unit's own error (camera, gauge), so their prior is correlated, and a fix on one
-  // kind of track teaches the others what they share.
+  // kind of track teaches the others what they share. kS, kV and kA are the motion as the
+  // correlator reads it; the true position is kS less what each scale error added to the
+  // distance read on its construction (TrainMotionFilter::readDistance).
   kScaleFlush,
   kScaleBallasted,
   kScaleSlab,
@@ -76,9 +79,17 @@ class TrainMotionFilter {
   void cloneKeyframe(double bias_var);
   // The SfM module's new keyframe is the current heading: copy kHeading, with its correlations.
   void cloneHeading();
-  // Starts the chainage offset from one fix: c = z - s, so that s + c carries exactly the fix's
-  // variance and every correlation of s.
-  void initialiseChainageOffset(double fix_s_m, double fix_var);
+  // Starts the chainage offset from one fix: c = z - s_true, where s_true = value and its
+  // Jacobian J (J(kChainageOffset) = 0), so that s_true + c carries exactly the fix's variance and
+  // every correlation of s_true.
+  void initialiseChainageOffset(double fix_s_m, double fix_var, double value,
+                                const MeasurementMatrix<1>& J);
+  // The signed distance read on each construction since the start: what its scale error
+  // multiplies. Deterministic bookkeeping beside the state, restored with it.
+  void addReadDistance(int construction, double ds_m) {
+    read_distance_[static_cast<std::size_t>(construction)] += ds_m;
+  }
+  const std::array<double, kScaleStates>& readDistance() const { return read_distance_; }
 
   const StateVector& x() const { return x_; }
   const StateMatrix& P() const { return P_; }
@@ -88,6 +99,7 @@ class TrainMotionFilter {
   StateVector x_ = StateVector::Zero();
   StateMatrix P_ = StateMatrix::Zero();
   std::int64_t t_ns_ = 0;
+  std::array<double, kScaleStates> read_distance_{};
 };
 
 }  // namespace trainmouse::fusion

@@ -26,8 +26,11 @@ expect_fail() {  # expect_fail CODE PATTERN -- command...
   fi
 }
 
-# check_accuracy SEQ CSV: final |distance error| < 0.2 % of the distance + 0.02 m, and at least
-# 95 % of the rows valid. Distance = truth s_m minus the truth s_m of the first CSV row's t_ns.
+# check_accuracy SEQ CSV: the final distance error inside the row's own bounds (s_lower_m ..
+# s_upper_m) and under 1.5 % of the distance + 0.02 m, and at least 95 % of the rows valid.
+# Distance = truth s_m minus the truth s_m of the first CSV row's t_ns. Uncalibrated on the
+# simulator's ballasted bed with worn rails the scale is known to 1.4 % (docs/error-budget.md);
+# it reads +0.8 % there (the running band off the head's centre). A bed left out reads -7 %.
 check_accuracy() {
   awk -F, '
     FNR == 1 { next }
@@ -36,16 +39,17 @@ check_accuracy() {
       if (!($1 in truth)) { printf "FAIL: t_ns %s has no ground-truth row\n", $1; bad = 1; exit }
       if (rows == 0) s0 = truth[$1]
       rows++; valid += ($9 == 1)
-      d = truth[$1] - s0; e = $2 - d
+      d = truth[$1] - s0; e = $2 - d; lo = $31 - d; hi = $32 - d
     }
     END {
       if (bad) exit 1
       if (rows == 0) { print "FAIL: no rows"; exit 1 }
       ae = e < 0 ? -e : e; ad = d < 0 ? -d : d
-      limit = 0.002 * ad + 0.02
-      printf "%d rows, %d valid (%.1f %%), distance %.3f m, final error %+.4f m (limit %.4f m)\n",
-             rows, valid, 100 * valid / rows, d, e, limit
+      limit = 0.015 * ad + 0.02
+      printf "%d rows, %d valid (%.1f %%), distance %.3f m, final error %+.4f m (limit %.4f m, bounds %+.4f .. %+.4f m)\n",
+             rows, valid, 100 * valid / rows, d, e, limit, lo, hi
       if (ae >= limit) { print "FAIL: final distance error too large"; exit 1 }
+      if (!(lo <= 0 && hi >= 0)) { print "FAIL: the truth is outside the final bounds"; exit 1 }
       if (valid < 0.95 * rows) { print "FAIL: fewer than 95 % valid rows"; exit 1 }
     }' "$1/groundtruth.csv" "$2"
 }

@@ -617,6 +617,42 @@ TEST(Fusion, BedDepthErrorIsInsideTheBoundsAndFixesCalibrateItsConstruction) {
   EXPECT_NEAR(out.back().scale_error, learned.mean[1], 1e-15);
 }
 
+// Without a fix nothing tells the scale: the fused distance must be what the correlator read,
+// not pulled off it by the scale's prior. (A filter that put the scale into every shift drifted
+// 1.7 % below the correlator over 330 m on the simulator's 3-D bed.) The bounds widen with the
+// scale's prior to hold the truth.
+TEST(Fusion, WithoutFixesTheDistanceIsTheCorrelatorsReadingAndTheBoundsHoldTheScale) {
+  FusionParams p = testParams();
+  ScaleState prior;
+  prior.covariance.setConstant(1.1e-2 * 1.1e-2);
+  prior.covariance(1, 1) += 8.9e-3 * 8.9e-3;
+  auto made = NavigationFusion::create(p, prior);
+  ASSERT_TRUE(made.has_value());
+  NavigationFusion f = std::move(*made);
+  std::mt19937_64 rng(11);
+  const auto truth = timetableTruth(60 * 40);
+  CorrelatorModel m;
+  m.scale_error = 0.011;
+  m.sigma_shift = 9e-4;  // three times worse than it says, as on the 3-D bed
+  auto obs = observe(truth, m, rng);
+  for (auto& o : obs) o.construction = 1;
+  int outside = 0;
+  FusedEstimate e;
+  for (std::size_t i = 0; i < obs.size(); ++i) {
+    obs[i].var_shift = 3e-4 * 3e-4;
+    e = f.process(obs[i]);
+    // Once moving: at rest, before the noise is learnt, a correlator three times worse than it
+    // says leaves the truth a fraction of a millimetre outside; that is not what this is about.
+    const double s_true = truth[i].s - truth[0].s;
+    if (e.valid && s_true > 1.0 && (s_true < e.s_lower_m || s_true > e.s_upper_m)) ++outside;
+  }
+  const double travelled = truth.back().s - truth.front().s;
+  ASSERT_GT(travelled, 80.0);
+  EXPECT_NEAR(e.s_m / travelled, 1.011, 1e-3) << "the correlator read 1.1 % long";
+  EXPECT_EQ(outside, 0);
+  EXPECT_EQ(e.scale_error, 0.0);
+}
+
 TEST(Fusion, ScalePriorThatIsNotACovarianceIsRefused) {
   ScaleState bad;
   bad.covariance = Eigen::Matrix3d::Identity();
