@@ -605,8 +605,12 @@ FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
   if (e.dead_reckoning_too_long && shifts_accepted_total_ >= kStartFrames) recovering_ = true;
   if (lost_ && shift_accepted_run_ >= (recovering_ ? kRecoveryFrames : kStartFrames)) lost_ = false;
   if (e.dead_reckoning_too_long) lost_ = true;
+  // A correlator refused frame after frame disagrees with the motion model: one of them is
+  // wrong, and dead reckoning's bounds come from the model. Under a deceleration the model does
+  // not admit (1.7 g on the independent ray caster) the unit stayed valid for the whole 0.5 s of
+  // dead reckoning while the truth left its bounds: not valid from the n-th refusal on.
   e.valid = initialised_ && finite && !lost_ && !e.dead_reckoning_too_long && !e.bounds_too_wide &&
-            fix_rejected_run_ < 2;
+            !e.correlator_rejected && fix_rejected_run_ < 2;
   return e;
 }
 

@@ -1,5 +1,6 @@
 #include "mouse/track_odometer.hpp"
 
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -25,6 +26,10 @@ constexpr double kFlushBelow = 0.5;
 // Rows beside a keyframe's patch (both rails) below which its own construction is not read.
 constexpr int kMinPatchRows = 6;
 constexpr int kConstructionFrames = 5;
+// How far the depth a patch is tracked at strays from the construction's mean, 1 sigma, m
+// (flush, ballasted, slab): ballast stones stand out by 2-3 cm and the sleeper tops lie 1-2 cm
+// above the crib; paving and slab are flat to millimetres.
+constexpr std::array<double, kTrackConstructions> kPatchDepthSigma{0.002, 0.008, 0.003};
 constexpr double kHeadWidthGain = 0.05;  // per valid frame: a mean over about 20 frames
 
 std::int64_t nowNs() {
@@ -274,6 +279,13 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
     // The shift's variance: the correlation's own, plus the rail pose's uncertainty moving
     // the view of this frame and of the keyframe (independent fits).
     var_shift = m.cov_m2(0, 0) + 2.0 * poseVariance(e.pose, correlator_.templateCentreGround().x());
+    // A patch of a 3-D bed is tracked at the depth its strongest edges lie at (sleeper tops,
+    // stones standing out, gaps): that depth differs from patch to patch, and every shift
+    // against the keyframe scales with it.
+    const double patch_rel =
+        kPatchDepthSigma[static_cast<std::size_t>(keyframe_construction_)] /
+        (e.pose.mount.height_m + track_.depthOf(keyframe_construction_).depth_m);
+    var_shift += m.shift_m.x() * m.shift_m.x() * patch_rel * patch_rel;
     // A patch whose rails read neither raised nor flush, or that this frame's rails beside it
     // (it has come nearer) read otherwise than when it was taken: it may lie at either depth.
     if (track_.construction_auto) {
