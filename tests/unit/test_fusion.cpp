@@ -390,9 +390,13 @@ TEST(Fusion, StuckCorrelatorIsRejectedThenDegradedThenNotValid) {
   EXPECT_TRUE(out[299].valid);
   EXPECT_FALSE(out[299].correlator_rejected);
   EXPECT_TRUE(out[302].correlator_rejected);
-  EXPECT_TRUE(out[299 + 29].valid) << "dead reckoning within max_dead_reckoning_s";
-  // Even where the widening prediction meets the frozen answer again and accepts it once.
-  for (std::size_t i = 300 + 31; i < out.size(); ++i) ASSERT_FALSE(out[i].valid) << i;
+  // Refused three frames in a row, the correlator and the motion model disagree and nothing
+  // tells which is wrong (a stuck correlator, or a deceleration the model does not admit): not
+  // valid from then on, though a silent correlator is dead-reckoned for max_dead_reckoning_s
+  // (SilentCorrelatorMarksTheOutputMissingThenNotValid). Even where the widening prediction
+  // meets the frozen answer again and accepts it once.
+  EXPECT_TRUE(out[301].valid);
+  for (std::size_t i = 302; i < out.size(); ++i) ASSERT_FALSE(out[i].valid) << i;
   EXPECT_GT(f.counters().shifts_rejected, 250);
   // Dead reckoning kept the truth inside the bounds while it lasted.
   for (std::size_t i = 300; i < 330; ++i) {
