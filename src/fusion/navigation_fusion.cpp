@@ -40,6 +40,10 @@ constexpr double kCurvatureRateModelError = 3e-6;  // 1/m^2
 // accel-0-160 and brake-140-0: correlated over 0.3-1 m.
 constexpr double kRailErrorLength = 0.6;       // m
 constexpr double kMinSpeedForCurvature = 2.0;  // m/s
+// The rail fit's curvature bias (kCurvatureBias), 1 sigma: on straight track rendered by the
+// independent ray caster, with a polished running band on the heads, the fit read 2.7-3.4e-4 1/m
+// (R 3-4 km) whatever the light, with uniform heads -1e-4; on the simulator below 2e-5.
+constexpr double kCurvatureBiasSigma = 3e-4;  // 1/m
 constexpr int kFixQueue = 32;
 constexpr double kMaxShiftNoiseScale = 25.0;  // a correlator 5x worse than it says: degraded
 // Consecutive accepted shifts before the output is valid: two at the start (speed needs two
@@ -136,6 +140,7 @@ void NavigationFusion::initialise(const CorrelatorObservation& obs) {
     x(scaleIndex(c)) = scale_prior_.mean[static_cast<std::size_t>(c)];
   P.block<kScaleStates, kScaleStates>(kScaleFlush, kScaleFlush) = scale_prior_.covariance;
   P(kShiftBias, kShiftBias) = params_.shift_bias_sigma * params_.shift_bias_sigma;
+  P(kCurvatureBias, kCurvatureBias) = kCurvatureBiasSigma * kCurvatureBiasSigma;
   filter_.reset(obs.t_ns, x, P);
   clone_frame_ = obs.keyframe;
   heading_clone_ = obs.rotation_keyframe_next;
@@ -338,11 +343,18 @@ void NavigationFusion::runStep(Step& step, bool first) {
   // that rotations measured against one keyframe are not counted as independent.
   if (obs.has_rotation && obs.rotation_keyframe == heading_clone_ && obs.var_yaw > 0.0 &&
       std::isfinite(obs.yaw_since_keyframe_rad)) {
+    // The true turn since the keyframe: the rails' reading less what their bias added over the
+    // distance run since then.
+    const StateVector& x = filter_.x();
+    const double run = x(kS) - filter_.headingCloneS();
     MeasurementMatrix<1> H = MeasurementMatrix<1>::Zero();
     H(0, kHeading) = 1.0;
     H(0, kKeyframeHeading) = -1.0;
-    const Eigen::Matrix<double, 1, 1> y(obs.yaw_since_keyframe_rad -
-                                        (filter_.x()(kHeading) - filter_.x()(kKeyframeHeading)));
+    // Not by kS: the turn hardly depends on where the train is (b is 1e-4 of it), and a gain
+    // on the position from a rotation would move the distance on the SfM's noise.
+    H(0, kCurvatureBias) = -run;
+    const Eigen::Matrix<double, 1, 1> y(
+        obs.yaw_since_keyframe_rad - (x(kHeading) - x(kKeyframeHeading) - x(kCurvatureBias) * run));
     const Eigen::Matrix<double, 1, 1> R(obs.var_yaw);
     const UpdateResult r = filter_.update<1>(H, y, R, gate1_, true);
     if (first) {
@@ -563,12 +575,21 @@ FusedEstimate NavigationFusion::makeEstimate(const CorrelatorObservation& obs) {
   e.cov_sv = (Js * P * Jv.transpose())(0, 0);
   e.v_mps = x(kV) * g;
   e.a_mps2 = x(kA) * g;
-  e.heading_rad = x(kHeading);
-  e.yaw_rate_rps = x(kYawRate);
+  // True heading and yaw rate: the rails' reading less what their curvature bias added.
+  MeasurementMatrix<1> Jh = MeasurementMatrix<1>::Zero();
+  Jh(0, kHeading) = 1.0;
+  Jh(0, kCurvatureBias) = -x(kS);
+  Jh(0, kS) = -x(kCurvatureBias);
+  MeasurementMatrix<1> Jr = MeasurementMatrix<1>::Zero();
+  Jr(0, kYawRate) = 1.0;
+  Jr(0, kCurvatureBias) = -x(kV);
+  Jr(0, kV) = -x(kCurvatureBias);
+  e.heading_rad = x(kHeading) - x(kCurvatureBias) * x(kS);
+  e.yaw_rate_rps = x(kYawRate) - x(kCurvatureBias) * x(kV);
   e.var_v = (Jv * P * Jv.transpose())(0, 0);
   e.var_a = (Ja * P * Ja.transpose())(0, 0);
-  e.var_heading = P(kHeading, kHeading);
-  e.var_yaw_rate = P(kYawRate, kYawRate);
+  e.var_heading = (Jh * P * Jh.transpose())(0, 0);
+  e.var_yaw_rate = (Jr * P * Jr.transpose())(0, 0);
   e.scale_error = x(scaleIndex(e.construction));
   e.var_scale = P(scaleIndex(e.construction), scaleIndex(e.construction));
   const double half_s = bound_z_ * std::sqrt(std::max(0.0, e.var_s));

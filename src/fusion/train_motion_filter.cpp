@@ -24,6 +24,7 @@ static_assert(kV == kS + 1 && kA == kS + 2 && kYawRate == kHeading + 1 &&
 void TrainMotionFilter::reset(std::int64_t t_ns, const StateVector& x, const StateMatrix& P) {
   t_ns_ = t_ns;
   read_distance_ = {};
+  heading_clone_s_ = 0.0;
   x_ = x;
   P_ = P;
 }
@@ -104,6 +105,7 @@ void TrainMotionFilter::cloneKeyframe(double bias_var) {
 }
 
 void TrainMotionFilter::cloneHeading() {
+  heading_clone_s_ = x_(kS);
   x_(kKeyframeHeading) = x_(kHeading);
   P_.row(kKeyframeHeading) = P_.row(kHeading);
   P_.col(kKeyframeHeading) = P_.col(kHeading);

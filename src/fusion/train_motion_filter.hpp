@@ -32,6 +32,12 @@ enum StateIndex : int {
                      // bias, the keyframe's own pose): it does not average out over its frames
   kKeyframeHeading,  // heading at the capture of the SfM module's keyframe (a clone of
                      // kHeading): its rotations are measured against it
+  // What the rail fit adds to the curvature, 1/m: edges found off the heads' true edges by an
+  // amount that grows with the distance ahead (a running band, the detector's blur). kYawRate
+  // and kHeading are as the rails read them (curvature times speed, integrated); the true
+  // heading is kHeading - b kS. The curvature updates leave b alone (to the rails the two are
+  // one number); the SfM's rotations, which see the true turn, teach it.
+  kCurvatureBias,
   kStateSize
 };
 
@@ -90,6 +96,8 @@ class TrainMotionFilter {
     read_distance_[static_cast<std::size_t>(construction)] += ds_m;
   }
   const std::array<double, kScaleStates>& readDistance() const { return read_distance_; }
+  // kS at the SfM module's keyframe (set by cloneHeading): the distance its rotation spans.
+  double headingCloneS() const { return heading_clone_s_; }
 
   const StateVector& x() const { return x_; }
   const StateMatrix& P() const { return P_; }
@@ -100,6 +108,7 @@ class TrainMotionFilter {
   StateMatrix P_ = StateMatrix::Zero();
   std::int64_t t_ns_ = 0;
   std::array<double, kScaleStates> read_distance_{};
+  double heading_clone_s_ = 0.0;
 };
 
 }  // namespace trainmouse::fusion

@@ -522,6 +522,9 @@ TEST(Fusion, YawRateFollowsATransitionCurveWithoutLag) {
 TEST(Fusion, SlowTrainDoesNotAverageTheSameRailErrorManyTimes) {
   constexpr double v = 3.0;  // m/s: 5 cm per frame at 60 Hz
   constexpr double sigma_kappa = 5e-5, stretch = 0.6;
+  // And the fit's own bias, one sigma of the filter's prior for it (kCurvatureBias): with no SfM
+  // here nothing tells it, so the yaw rate's sigma must hold it.
+  constexpr double kRailBias = 3e-4;
   constexpr int frames = 60 * 40;
   const std::vector<Truth> truth = constantSpeedTruth(frames, v);
   std::mt19937_64 rng(5);
@@ -539,7 +542,7 @@ TEST(Fusion, SlowTrainDoesNotAverageTheSameRailErrorManyTimes) {
       error = sigma_kappa * n01(rng);
     }
     obs[i].has_curvature = true;
-    obs[i].curvature_1pm = error + 0.1 * sigma_kappa * n01(rng);
+    obs[i].curvature_1pm = kRailBias + error + 0.1 * sigma_kappa * n01(rng);
     obs[i].curvature_var = sigma_kappa * sigma_kappa;
     obs[i].curvature_rate_1pm2 = 0.0;
     obs[i].curvature_rate_var = 1e-12;
