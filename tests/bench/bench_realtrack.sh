@@ -32,14 +32,23 @@ cells=(
   "sim-cruise-80|sim|--scenario cruise-80"
   "sim-tunnel-100-slab|sim|--scenario tunnel-100"
   "sim-curve-r800|sim|--scenario curve-r800 --start 8"
+  "sim-level-crossing-40|sim|--scenario cruise-80 --start 0.5 --speed 40"
+  "sim-new-rails|sim|--scenario cruise-80 --start 2 --rail-wear new"
+  "sim-rusty-rails|sim|--scenario cruise-80 --start 2 --rail-wear rusty"
+  "sim-cribs-0.24-relief-0.05|sim|--scenario cruise-80 --start 2 --crib-depth 0.24 --relief 0.05"
+  "sim-wander-3mm-widening-10|sim|--scenario curve-r800 --start 8 --gauge-wander-mm 3 --gauge-widening-mm 10"
+  "sim-photo-ballast|sim|--scenario cruise-80 --start 2 --texture @SHARED@/ballast.jpg"
+  "sim-photo-shoulder|sim|--scenario cruise-80 --start 2 --texture @SHARED@/shoulder.jpg"
+  "sim-flush-photo-road|sim|--scenario cruise-80 --start 2 --track flush --texture @SHARED@/road.jpg"
 )
 
 printf '%-34s %8s %9s %9s %8s %7s %7s %7s %6s %6s %7s\n' cell dist_m final_% worst_% v_rms s_can v_can s_3sig nees_s nees_v hdg3sig
 for cell in "${cells[@]}"; do
   IFS='|' read -r name gen args <<<"$cell"
-  if [[ $args == *@TEXTURE@* ]]; then
+  if [[ $args == *@TEXTURE@* || $args == *@SHARED@* ]]; then
     if [[ -f $shared/ballast.jpg ]]; then
       args=${args//@TEXTURE@/--texture $shared/ballast.jpg}
+      args=${args//@SHARED@/$shared}
     else
       echo "$name: skipped, ../shared/data is absent (photo texture)"; continue
     fi
