@@ -7,8 +7,9 @@
 #
 # BIN: the trainmouse binary (default build/release/src/app/trainmouse); OUT_DIR: where the
 # sequences and runs go (default build/bench-realtrack; sequences are reused when their
-# parameters did not change); FRAMES: frames per cell (default 90). Cells run one after another;
-# a 90-frame ballasted cell of the ray caster takes about 2.5 min on one core.
+# parameters, and for the simulator's cells the binary, did not change); FRAMES: frames per cell
+# (default 90). Cells run one after another; a 90-frame ballasted cell of the ray caster takes
+# about 2.5 min on one core, a simulator cell about 15 s.
 set -euo pipefail
 here=$(cd "$(dirname "$0")/../.." && pwd)
 bin=${1:-$here/build/release/src/app/trainmouse}
@@ -42,6 +43,7 @@ cells=(
   "sim-flush-photo-road|sim|--scenario cruise-80 --start 2 --track flush --texture @SHARED@/road.jpg"
 )
 
+done_cells=()
 printf '%-34s %8s %9s %9s %8s %7s %7s %7s %6s %6s %7s\n' cell dist_m final_% worst_% v_rms s_can v_can s_3sig nees_s nees_v hdg3sig
 for cell in "${cells[@]}"; do
   IFS='|' read -r name gen args <<<"$cell"
@@ -55,6 +57,8 @@ for cell in "${cells[@]}"; do
   fi
   seq=$out/$name
   stamp="$gen $args $frames"
+  # The simulator is part of the binary: its cells are rendered again when the binary changes.
+  [[ $gen == sim ]] && stamp="$stamp $(sha256sum "$bin" | cut -c1-16)"
   if [[ ! -f $seq/.stamp || $(cat "$seq/.stamp") != "$stamp" ]]; then
     rm -rf "$seq"
     if [[ $gen == raycast ]]; then
@@ -69,6 +73,7 @@ for cell in "${cells[@]}"; do
   "$bin" -c "$config" replay "$seq" -o "$out/$name.csv" -q >"$out/$name.replay.log" 2>&1 || {
     echo "$name: replay failed, see $out/$name.replay.log"; continue; }
   $py "$here/tests/bench/score_replay.py" "$out/$name.csv" "$seq" --json >"$out/$name.json"
+  done_cells+=("$name")
   $py - "$name" "$out/$name.json" <<'PY'
 import json, sys
 name, j = sys.argv[1], json.load(open(sys.argv[2]))
@@ -80,3 +85,22 @@ print('%-34s %8.2f %9.4f %9.4f %8.3f %7.2f %7.2f %7.2f %6.2f %6.2f %7.1f' % (
     pct('s_within_3sigma'), num('nees_s_mean'), num('nees_v_mean'), pct('heading_within_3sigma')))
 PY
 done
+
+# The scale error is one draw per cell: its NEES within one cell says how this cell's rails fell,
+# not whether the prior is right. Across the cells, the final error over its own sigma is.
+$py - "$out" "${done_cells[@]}" <<'PY'
+import csv, json, math, sys
+out, cells = sys.argv[1], sys.argv[2:]
+z2 = []
+for name in cells:
+    j = json.load(open(f"{out}/{name}.json"))
+    rows = [r for r in csv.DictReader(open(f"{out}/{name}.csv")) if r["valid"] == "1"]
+    if not rows or j.get("final_distance_error_m") is None:
+        continue
+    var = float(rows[-1]["var_s"])
+    if var > 0:
+        z2.append(j["final_distance_error_m"] ** 2 / var)
+if z2:
+    print("across %d cells: final distance error / its sigma: mean square %.2f (honest 1), "
+          "largest %.2f sigma" % (len(z2), sum(z2) / len(z2), math.sqrt(max(z2))))
+PY
