@@ -52,11 +52,14 @@ case "$build/" in "$src"/*) ;; *) build_shared=1 ;; esac
 want() { [[ " ${stages[*]} " == *" $1 "* ]]; }
 
 # The end-to-end run needs a rendered sequence: rendered here, on the host (fast), read by
-# v4l2_feed in the guest.
+# v4l2_feed in the guest. Flush track, new rails at the exact gauge: the chain (V4L2, daemon,
+# CAN) is checked to millimetres against the truth; what a raised bed and worn rails cost is the
+# error budget's, measured by tests/bench/bench_realtrack.sh (+1.8 % here uncalibrated).
 if want e2e; then
   echo "vm-run: rendering the end-to-end sequence (cruise-80 at 5 km/h, 40 frames at 2.5 Hz)"
   "$build/src/app/trainmouse" --config "$src/tests/vm/trainmouse-vm.yaml" --log-level warn \
-    simulate --scenario cruise-80 --speed 5 --frames 40 --out "$out/seq" >"$out/simulate.log" 2>&1 ||
+    simulate --scenario cruise-80 --speed 5 --frames 40 --track flush --rail-wear new \
+    --gauge-wander-mm 0 --out "$out/seq" >"$out/simulate.log" 2>&1 ||
     { cat "$out/simulate.log" >&2; die "trainmouse simulate failed"; }
 fi
 

@@ -1,6 +1,6 @@
 # The replay tool is a library of its own so that unit tests can use its summary.
 find_package(OpenCV 4 REQUIRED COMPONENTS videoio)  # --debug-video: OpenCV's MJPEG/AVI writer
-add_library(trainmouse_replay replay.cpp tag_fixes.cpp detect_tags.cpp debug_video.cpp)
+add_library(trainmouse_replay replay.cpp run_calibration.cpp tag_fixes.cpp detect_tags.cpp debug_video.cpp)
 target_link_libraries(trainmouse_replay
   PUBLIC trainmouse_core trainmouse_mouse trainmouse_fusion trainmouse_pipeline trainmouse_tags
   PRIVATE trainmouse_output Threads::Threads Boost::headers opencv_videoio)

@@ -12,6 +12,7 @@
 #include "app/detect_tags.hpp"
 #include "app/recording_tools.hpp"
 #include "app/replay.hpp"
+#include "app/run_calibration.hpp"
 #include "camera/sim/simulator.hpp"
 #include "core/config.hpp"
 #include "core/logging.hpp"
@@ -223,6 +224,12 @@ int runReplay(const GlobalOptions& g, const app::ReplayOptions& o) {
   return app::runReplay(*cfg, o);
 }
 
+int runCalibrateFromCsv(const GlobalOptions& g, const app::ReplayOptions& o) {
+  auto cfg = loadConfigAndLogging(g);
+  if (!cfg) return kExitBadInput;
+  return app::runCalibrateFromCsv(*cfg, o.sequence, o.fixes, o.calibration_out);
+}
+
 }  // namespace
 
 static int runCommandLine(int argc, char** argv) {
@@ -330,9 +337,11 @@ static int runCommandLine(int argc, char** argv) {
   trainmouse::app::ReplayOptions cal;
   auto* calibrate = app.add_subcommand(
       "calibrate",
-      "learn the unit's distance scale from a sequence with fixes (its tags, or --fixes) and "
-      "write the calibration file that run reads (docs/calibration-file.md)");
-  calibrate->add_option("SEQ", cal.sequence, "sequence directory")->required();
+      "learn the unit's distance scale from a sequence with fixes (its tags, or --fixes), or "
+      "from a run's CSV (run --output, replay -o) with --fixes, and write the calibration file "
+      "that run reads (docs/calibration-file.md)");
+  calibrate->add_option("SEQ|RUN.csv", cal.sequence, "sequence directory, or a run's CSV")
+      ->required();
   calibrate->add_option("--fixes", cal.fixes,
                         "position fixes CSV t_ns,s_m,sigma_m[,tag_id] (surveyed references)");
   calibrate
@@ -434,6 +443,7 @@ static int runCommandLine(int argc, char** argv) {
   if (*validate) return runValidate(g, validate_dir);
   if (*replay) return runReplay(g, ro);
   if (*calibrate) {
+    if (std::filesystem::is_regular_file(cal.sequence)) return runCalibrateFromCsv(g, cal);
     if (cal.output.empty()) cal.output = "/dev/null";
     return runReplay(g, cal);
   }

@@ -2,7 +2,8 @@
 # calibrate: a rendered cut with two surveyed fixes writes the unit's scale calibration (format,
 # fingerprint, fixes counted); a replay whose config names it starts from it and says so; a
 # corrupt or foreign file is ignored with a warning naming the file and the field, and the run
-# goes on from the error budget; one fix alone writes nothing and fails with a clear message.
+# goes on from the error budget; one fix alone writes nothing and fails with a clear message; a
+# run's CSV with the same fixes gives the same calibration, and one that cannot is refused.
 set -euo pipefail
 bin=$1; src=$2; seqs=$3
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
@@ -54,4 +55,37 @@ set -e
 [ "$rc" = 1 ] || { cat "$tmp/one.log"; fail "one fix: exit $rc, want 1"; }
 grep -q "two or more fixes are needed" "$tmp/one.log" || { cat "$tmp/one.log"; fail "one fix message"; }
 [ ! -e "$tmp/none.yaml" ] || fail "one fix wrote a file"
+# From a run's CSV (no images): a replay without fixes, then the same fixes. It must agree with
+# the sequence's calibration to a small part of its sigma (both read the fusion's distance).
+"$bin" -c "$src/tests/integration/small-camera.yaml" calibrate "$seq" --fixes "$tmp/fixes.csv" \
+  --out "$tmp/seq.yaml" -q >/dev/null 2>&1 || fail "calibrate the sequence"
+"$bin" -c "$src/tests/integration/small-camera.yaml" replay "$seq" -o "$tmp/run.csv" -q \
+  >/dev/null 2>&1 || fail "replay for the run CSV"
+"$bin" -c "$src/tests/integration/small-camera.yaml" calibrate "$tmp/run.csv" \
+  --fixes "$tmp/fixes.csv" --out "$tmp/run.yaml" >"$tmp/run.log" 2>&1 || { cat "$tmp/run.log"; fail "calibrate RUN.csv"; }
+grep -q "from the run's CSV" "$tmp/run.log" || { cat "$tmp/run.log"; fail "RUN.csv message"; }
+/usr/bin/python3 - "$tmp/seq.yaml" "$tmp/run.yaml" <<'PY' || fail "RUN.csv and SEQ calibrations disagree"
+import sys, yaml
+a, b = (yaml.safe_load(open(p)) for p in sys.argv[1:3])
+ka, kb = a["scale_error"][1], b["scale_error"][1]
+sa = a["covariance"][1][1] ** 0.5
+print("ballasted scale: sequence %+.5f +- %.5f, run CSV %+.5f +- %.5f" % (ka, sa, kb, b["covariance"][1][1] ** 0.5))
+sys.exit(0 if abs(ka - kb) < 0.5 * sa and b["fixes"] == 2 else 1)
+PY
+# A run CSV without fixes, and one whose fusion used fixes: clear refusals.
+set +e
+"$bin" -c "$src/tests/integration/small-camera.yaml" calibrate "$tmp/run.csv" --out "$tmp/x.yaml" \
+  >"$tmp/nofix.log" 2>&1
+rc=$?
+set -e
+[ "$rc" = 2 ] && grep -q "give the surveyed fixes with --fixes" "$tmp/nofix.log" || { cat "$tmp/nofix.log"; fail "RUN.csv without --fixes: exit $rc"; }
+"$bin" -c "$src/tests/integration/small-camera.yaml" replay "$seq" --fixes "$tmp/fixes.csv" \
+  -o "$tmp/fixed.csv" -q >/dev/null 2>&1 || fail "replay with fixes"
+set +e
+"$bin" -c "$src/tests/integration/small-camera.yaml" calibrate "$tmp/fixed.csv" --fixes "$tmp/fixes.csv" \
+  --out "$tmp/x.yaml" >"$tmp/fixed.log" 2>&1
+rc=$?
+set -e
+[ "$rc" = 2 ] && grep -q "the run used fixes or a scale calibration" "$tmp/fixed.log" || { cat "$tmp/fixed.log"; fail "RUN.csv of a fixed run: exit $rc"; }
+[ ! -e "$tmp/x.yaml" ] || fail "a refused RUN.csv wrote a file"
 echo "cli_calibrate: ok"
