@@ -871,7 +871,9 @@ int runReplay(const Config& config, const ReplayOptions& o) {
     return kExitFailed;
   }
   if (!o.calibration_out.empty()) {
-    const double distance = frames.empty() ? 0.0 : std::abs(frames.back().s_m - frames.front().s_m);
+    // The correlator's own distance: the fused s_m turns into route chainage at the first fix.
+    const double distance =
+        frames.empty() ? 0.0 : std::abs(frames.back().mouse_s_m - frames.front().mouse_s_m);
     auto w = writeLearnedScale(config, *step, o.calibration_out, distance);
     if (!w) {
       std::fprintf(stderr, "trainmouse calibrate: %s\n", w.error().message.c_str());
