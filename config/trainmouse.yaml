@@ -275,7 +275,7 @@ fusion:
   standstill_speed_sigma: 0.002  # m/s (> 0): the zero-velocity update while the correlator
                            # sees the train at rest
   degraded_after_frames: 3 # correlator missing or rejected this many frames in a row: the
-                           # output is flagged degraded (1 .. 600)
+                           # output is flagged degraded, and when rejected not valid (1 .. 600)
   max_dead_reckoning_s: 0.5  # no accepted correlator measurement for longer than this: the
                            # output is not valid (0 .. 10 s)
   bound_limit_m: 5.0       # confidence bounds wider than bound_limit_m + bound_limit_fraction *
