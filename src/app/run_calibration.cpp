@@ -9,7 +9,6 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <cstring>
 #include <fstream>
 #include <optional>
 
@@ -54,7 +53,7 @@ std::array<double, kTrackConstructions> readDistanceAt(const std::vector<ReadDis
 Expected<std::vector<ReadDistanceSample>> readRunDistances(const std::filesystem::path& csv) {
   const std::string name = csv.string();
   std::ifstream in(csv);
-  if (!in) return fail(fmt::format("{}: cannot be opened: {}", name, std::strerror(errno)));
+  if (!in) return fail(fmt::format("{}: cannot be opened: {}", name, systemErrorText(errno)));
   std::string line;
   int number = 0;
   std::optional<std::size_t> col_t, col_s, col_c, col_abs, col_k;
