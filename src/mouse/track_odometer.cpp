@@ -178,7 +178,6 @@ OdometryEstimate TrackOdometer::process(std::int64_t frame, std::int64_t t_ns,
   e.pose = pose_estimator_.estimate(image);
   if (!e.pose.valid) ++counters_.pose_failures;
   e.edge_inset_m = correctForHeadWidth(e.pose);
-  e.construction_seen = e.pose.raised_step > kRaisedAbove;
   updateConstruction(e.pose);
   const std::int64_t t1 = nowNs();
   const TopViewGeometry& g = rectifier_.geometry();

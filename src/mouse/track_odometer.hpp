@@ -34,7 +34,6 @@ struct OdometryEstimate {
   // below the rail plane, as used for the shifts against the current keyframe.
   TrackConstruction construction = TrackConstruction::ballasted;
   double bed_depth_m = 0.0;
-  bool construction_seen = false;  // auto: this frame's rails say raised (true) or flush
   // The along-track shift measured in this frame against keyframe `shift_keyframe`, in metres
   // on the ground, and its variance: what the fusion uses (NaN when nothing was measured).
   // Shifts against one keyframe share its error; s_m and v_mps hide that structure.

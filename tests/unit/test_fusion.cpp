@@ -575,17 +575,23 @@ TEST(Fusion, IdenticalInputsGiveBitIdenticalOutputs) {
   }
 }
 
+// A scale prior as scalePriorFromConfig() builds it: a part shared by the constructions (sigma
+// `shared`) and the ballasted bed's own depth (`ballasted`).
+ScaleState ballastedPrior(double shared, double ballasted) {
+  ScaleState prior;
+  prior.covariance.setConstant(shared * shared);
+  prior.covariance(1, 1) += ballasted * ballasted;
+  return prior;
+}
+
 // A bed deeper than the configured depth: the correlator reads 1.5 % long on ballasted track,
 // 1.6 sigma of the error budget's ballasted scale. The bounds must hold it before any fix, the
 // fixes must be accepted (not refused as the old 1e-4 prior refused them), and they must teach
 // the ballasted scale, and the shared part to the flush scale, which was never run on.
 TEST(Fusion, BedDepthErrorIsInsideTheBoundsAndFixesCalibrateItsConstruction) {
   FusionParams p = testParams();
-  ScaleState prior;
   const double shared = 2.0e-3, ballasted = 8.9e-3;
-  prior.covariance.setConstant(shared * shared);
-  prior.covariance(1, 1) += ballasted * ballasted;
-  auto made = NavigationFusion::create(p, prior);
+  auto made = NavigationFusion::create(p, ballastedPrior(shared, ballasted));
   ASSERT_TRUE(made.has_value());
   NavigationFusion f = std::move(*made);
   std::mt19937_64 rng(5);
@@ -629,11 +635,7 @@ TEST(Fusion, BedDepthErrorIsInsideTheBoundsAndFixesCalibrateItsConstruction) {
 // 1.7 % below the correlator over 330 m on the simulator's 3-D bed.) The bounds widen with the
 // scale's prior to hold the truth.
 TEST(Fusion, WithoutFixesTheDistanceIsTheCorrelatorsReadingAndTheBoundsHoldTheScale) {
-  FusionParams p = testParams();
-  ScaleState prior;
-  prior.covariance.setConstant(1.1e-2 * 1.1e-2);
-  prior.covariance(1, 1) += 8.9e-3 * 8.9e-3;
-  auto made = NavigationFusion::create(p, prior);
+  auto made = NavigationFusion::create(testParams(), ballastedPrior(1.1e-2, 8.9e-3));
   ASSERT_TRUE(made.has_value());
   NavigationFusion f = std::move(*made);
   std::mt19937_64 rng(11);

@@ -184,13 +184,30 @@ inline Levels selectLevels(const MipTexture& tex, double level) {
   return _mm_add_ps(top, _mm_mul_ps(ay, _mm_sub_ps(bottom, top)));
 }
 
+// Four trilinear lookups at level-l0 coordinates (x01, x23) and (y01, y23): level l0, and the
+// blend toward level l0 + 1 when there are two. ix, iy: work space for the taps.
+[[gnu::always_inline]] inline __m128 trilinear4(const Levels& p, __m128d x01, __m128d x23,
+                                                __m128d y01, __m128d y23, int* ix, int* iy) {
+  const __m128d half = _mm_set1_pd(0.5), quarter = _mm_set1_pd(0.25);
+  __m128 ax, ay;
+  taps4(x01, x23, y01, y23, p.mask0, ax, ay, ix, iy);
+  __m128 v = bilinear4(p.q0, p.mx, p.my, ix, iy, ax, ay);
+  if (p.two) {
+    taps4(_mm_sub_pd(_mm_mul_pd(x01, half), quarter), _mm_sub_pd(_mm_mul_pd(x23, half), quarter),
+          _mm_sub_pd(_mm_mul_pd(y01, half), quarter), _mm_sub_pd(_mm_mul_pd(y23, half), quarter),
+          p.mask1, ax, ay, ix, iy);
+    const __m128 v1 = bilinear4(p.q1, p.mx, p.my, ix, iy, ax, ay);
+    v = _mm_add_ps(v, _mm_mul_ps(_mm_set1_ps(p.blend), _mm_sub_ps(v1, v)));
+  }
+  return v;
+}
+
 // Sum of the trilinear lookups of `count` samples whose level-l0 coordinates are g0 = (mx p0[k]
 // + bx, my p1[k] + by).
 inline double sumAffine(const Levels& p, const double* p0, const double* p1, int count, double mx,
                         double my, double bx, double by) {
   const __m128d vmx = _mm_set1_pd(mx), vmy = _mm_set1_pd(my);
   const __m128d vbx = _mm_set1_pd(bx), vby = _mm_set1_pd(by);
-  const __m128d half = _mm_set1_pd(0.5), quarter = _mm_set1_pd(0.25);
   __m128d acc = _mm_setzero_pd();
   int k = 0;
   alignas(16) int ix[4], iy[4];
@@ -199,16 +216,7 @@ inline double sumAffine(const Levels& p, const double* p0, const double* p1, int
     const __m128d x23 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p0 + k + 2), vmx), vbx);
     const __m128d y01 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p1 + k), vmy), vby);
     const __m128d y23 = _mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p1 + k + 2), vmy), vby);
-    __m128 ax, ay;
-    taps4(x01, x23, y01, y23, p.mask0, ax, ay, ix, iy);
-    __m128 v = bilinear4(p.q0, p.mx, p.my, ix, iy, ax, ay);
-    if (p.two) {
-      taps4(_mm_sub_pd(_mm_mul_pd(x01, half), quarter), _mm_sub_pd(_mm_mul_pd(x23, half), quarter),
-            _mm_sub_pd(_mm_mul_pd(y01, half), quarter), _mm_sub_pd(_mm_mul_pd(y23, half), quarter),
-            p.mask1, ax, ay, ix, iy);
-      const __m128 v1 = bilinear4(p.q1, p.mx, p.my, ix, iy, ax, ay);
-      v = _mm_add_ps(v, _mm_mul_ps(_mm_set1_ps(p.blend), _mm_sub_ps(v1, v)));
-    }
+    const __m128 v = trilinear4(p, x01, x23, y01, y23, ix, iy);
     acc = _mm_add_pd(acc, _mm_add_pd(_mm_cvtps_pd(v), _mm_cvtps_pd(_mm_movehl_ps(v, v))));
   }
   double sum = _mm_cvtsd_f64(_mm_add_sd(acc, _mm_unpackhi_pd(acc, acc)));
@@ -222,7 +230,6 @@ inline void valuesAffine(const Levels& p, const double* p0, const double* p1, in
                          double my, double bx, double by, float* out) {
   const __m128d vmx = _mm_set1_pd(mx), vmy = _mm_set1_pd(my);
   const __m128d vbx = _mm_set1_pd(bx), vby = _mm_set1_pd(by);
-  const __m128d half = _mm_set1_pd(0.5), quarter = _mm_set1_pd(0.25);
   const __m128d lo = _mm_setzero_pd(), hi = _mm_set1_pd(1073741824.0);
   int k = 0;
   alignas(16) int ix[4], iy[4];
@@ -235,16 +242,7 @@ inline void valuesAffine(const Levels& p, const double* p0, const double* p1, in
         _mm_min_pd(_mm_max_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p1 + k), vmy), vby), lo), hi);
     const __m128d y23 =
         _mm_min_pd(_mm_max_pd(_mm_add_pd(_mm_mul_pd(_mm_loadu_pd(p1 + k + 2), vmy), vby), lo), hi);
-    __m128 ax, ay;
-    taps4(x01, x23, y01, y23, p.mask0, ax, ay, ix, iy);
-    __m128 v = bilinear4(p.q0, p.mx, p.my, ix, iy, ax, ay);
-    if (p.two) {
-      taps4(_mm_sub_pd(_mm_mul_pd(x01, half), quarter), _mm_sub_pd(_mm_mul_pd(x23, half), quarter),
-            _mm_sub_pd(_mm_mul_pd(y01, half), quarter), _mm_sub_pd(_mm_mul_pd(y23, half), quarter),
-            p.mask1, ax, ay, ix, iy);
-      const __m128 v1 = bilinear4(p.q1, p.mx, p.my, ix, iy, ax, ay);
-      v = _mm_add_ps(v, _mm_mul_ps(_mm_set1_ps(p.blend), _mm_sub_ps(v1, v)));
-    }
+    const __m128 v = trilinear4(p, x01, x23, y01, y23, ix, iy);
     _mm_storeu_ps(out + k, v);
   }
   for (; k < count; ++k) {

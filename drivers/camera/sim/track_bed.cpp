@@ -570,20 +570,27 @@ double TrackBed::shadeSum(const double* s, const double* d, int count, const Foo
     return l * (count * A + B * acc);
   }
   // The common case: all samples in one tile, so that the texture coordinates of level l0 are an
-  // affine function g0 = m p + b of p = (s, d) or (d, s):
-  // u = flip ? n - (tx - fi n) : tx - fi n, the same for v; swap; offsets; then level l0.
+  // affine function g0 = m p + b of p = (s, d) or (d, s) (tileAffine()).
   const Levels& lv = st.levels;
+  const TileAffine t = tileAffine(lv, s, d, cache);
+  return l * (count * A + B * sumAffine(lv, t.p0, t.p1, count, t.mx, t.my, t.bx, t.by));
+}
+
+TrackBed::TileAffine TrackBed::tileAffine(const Levels& lv, const double* s, const double* d,
+                                          const ShadeCache& cache) const {
+  // u = flip ? n - (tx - fi n) : tx - fi n, the same for v; swap; offsets; then level l0.
   const double n = texture_.size();
   const double su = cache.flip_u ? -1.0 : 1.0, sv = cache.flip_v ? -1.0 : 1.0;
   const double cu = cache.flip_u ? n + cache.ti * n : -cache.ti * n;
   const double cv = cache.flip_v ? n + cache.tj * n : -cache.tj * n;
-  const double* p0 = cache.swap ? d : s;
-  const double* p1 = cache.swap ? s : d;
-  const double mx = (cache.swap ? sv : su) * texels_per_m_ * lv.scale0;
-  const double my = (cache.swap ? su : sv) * texels_per_m_ * lv.scale0;
-  const double bx = ((cache.swap ? cv : cu) + cache.off_u) * lv.scale0 + lv.bias0;
-  const double by = ((cache.swap ? cu : cv) + cache.off_v) * lv.scale0 + lv.bias0;
-  return l * (count * A + B * sumAffine(lv, p0, p1, count, mx, my, bx, by));
+  TileAffine t;
+  t.p0 = cache.swap ? d : s;
+  t.p1 = cache.swap ? s : d;
+  t.mx = (cache.swap ? sv : su) * texels_per_m_ * lv.scale0;
+  t.my = (cache.swap ? su : sv) * texels_per_m_ * lv.scale0;
+  t.bx = ((cache.swap ? cv : cu) + cache.off_u) * lv.scale0 + lv.bias0;
+  t.by = ((cache.swap ? cu : cv) + cache.off_v) * lv.scale0 + lv.bias0;
+  return t;
 }
 
 }  // namespace trainmouse::sim

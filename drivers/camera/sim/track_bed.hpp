@@ -273,6 +273,15 @@ class TrackBed {
                     float* out, double* depth) const;
   // Level-0 texel coordinates of (s, d) through the tile's transform (offsets included).
   void texel(double s, double d, ShadeCache& cache, double& u, double& v) const;
+  // Within the cached tile the texture coordinates of level lv.l0 are affine in (s, d):
+  // (x, y) = (mx p0 + bx, my p1 + by), with (p0, p1) = (s, d) or (d, s) when the tile is swapped.
+  struct TileAffine {
+    const double* p0;
+    const double* p1;
+    double mx, my, bx, by;
+  };
+  TileAffine tileAffine(const detail::Levels& lv, const double* s, const double* d,
+                        const ShadeCache& cache) const;
   float lookup(const detail::Levels& lv, double s, double d, ShadeCache& cache) const;
   const Span& spanAt(double s, ShadeCache& cache) const;
   double railCentre(double s) const;

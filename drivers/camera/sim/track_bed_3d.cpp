@@ -144,6 +144,21 @@ double wideningShare(const std::vector<Curve>& curves, double s) {
   }
   return 0.0;
 }
+// Bilinear interpolation of the pixel's relief grid (row-major, wrapping) at grid coordinates
+// (gx, gy) >= 0.
+template <class P>
+[[gnu::always_inline]] inline float gridBilinear(const P& px, double gx, double gy) {
+  const int ix = static_cast<int>(gx), iy = static_cast<int>(gy);
+  const auto ax = static_cast<float>(gx - ix), ay = static_cast<float>(gy - iy);
+  const int m = px.h_mask;
+  const auto x0 = static_cast<std::size_t>(ix & m), x1 = static_cast<std::size_t>((ix + 1) & m);
+  const float* r0 = px.h_grid + (static_cast<std::size_t>(iy & m) << px.h_log2);
+  const float* r1 = px.h_grid + (static_cast<std::size_t>((iy + 1) & m) << px.h_log2);
+  const float top = r0[x0] + ax * (r0[x1] - r0[x0]);
+  const float bottom = r1[x0] + ax * (r1[x1] - r1[x0]);
+  return top + ay * (bottom - top);
+}
+
 }  // namespace
 
 void TrackBed::init3d(const cv::Mat& texture01, const cv::Mat& relief01, std::uint64_t seed) {
@@ -362,15 +377,7 @@ void TrackBed::beginPixel(const Footprint& f, double camera_height, double sidew
   texel(s, d, cache, u, v);
   const double gx = std::min(std::max(u * px.h_scale + px.h_bias, 0.0), 1073741824.0);
   const double gy = std::min(std::max(v * px.h_scale + px.h_bias, 0.0), 1073741824.0);
-  const int ix = static_cast<int>(gx), iy = static_cast<int>(gy);
-  const auto ax = static_cast<float>(gx - ix), ay = static_cast<float>(gy - iy);
-  const int m = px.h_mask;
-  const auto x0 = static_cast<std::size_t>(ix & m), x1 = static_cast<std::size_t>((ix + 1) & m);
-  const float* r0 = px.h_grid + (static_cast<std::size_t>(iy & m) << px.h_log2);
-  const float* r1 = px.h_grid + (static_cast<std::size_t>((iy + 1) & m) << px.h_log2);
-  const float top = r0[x0] + ax * (r0[x1] - r0[x0]);
-  const float bottom = r1[x0] + ax * (r1[x1] - r1[x0]);
-  return top + ay * (bottom - top);
+  return gridBilinear(px, gx, gy);
 }
 
 [[gnu::always_inline]] inline double TrackBed::relief(const BedRay& r, double h, const Pixel& px,
@@ -426,15 +433,7 @@ bool TrackBed::gridMap(double smin, double smax, double dmin, double dmax, const
                                                           const Pixel& px) const {
   const double p0 = g.swap ? d : s, p1 = g.swap ? s : d;
   const double gx = std::max(g.mx * p0 + g.bx, 0.0), gy = std::max(g.my * p1 + g.by, 0.0);
-  const int ix = static_cast<int>(gx), iy = static_cast<int>(gy);
-  const auto ax = static_cast<float>(gx - ix), ay = static_cast<float>(gy - iy);
-  const int m = px.h_mask;
-  const auto x0 = static_cast<std::size_t>(ix & m), x1 = static_cast<std::size_t>((ix + 1) & m);
-  const float* r0 = px.h_grid + (static_cast<std::size_t>(iy & m) << px.h_log2);
-  const float* r1 = px.h_grid + (static_cast<std::size_t>((iy + 1) & m) << px.h_log2);
-  const float top = r0[x0] + ax * (r0[x1] - r0[x0]);
-  const float bottom = r1[x0] + ax * (r1[x1] - r1[x0]);
-  return top + ay * (bottom - top);
+  return gridBilinear(px, gx, gy);
 }
 
 bool TrackBed::march(const BedRay& r, double h0, double h1, const Pixel& px, ShadeCache& cache,
@@ -793,18 +792,9 @@ void TrackBed::lookupMany(const Levels& lv, const double* s, const double* d, in
     for (int k = 0; k < count; ++k) out[k] = lookup(lv, s[k], d[k], cache);
     return;
   }
-  // One tile: the texture coordinates are affine in (s, d) (as in shadeSum()).
-  const double n = texture_.size();
-  const double su = cache.flip_u ? -1.0 : 1.0, sv = cache.flip_v ? -1.0 : 1.0;
-  const double cu = cache.flip_u ? n + cache.ti * n : -cache.ti * n;
-  const double cv = cache.flip_v ? n + cache.tj * n : -cache.tj * n;
-  const double* p0 = cache.swap ? d : s;
-  const double* p1 = cache.swap ? s : d;
-  const double mx = (cache.swap ? sv : su) * texels_per_m_ * lv.scale0;
-  const double my = (cache.swap ? su : sv) * texels_per_m_ * lv.scale0;
-  const double bx = ((cache.swap ? cv : cu) + cache.off_u) * lv.scale0 + lv.bias0;
-  const double by = ((cache.swap ? cu : cv) + cache.off_v) * lv.scale0 + lv.bias0;
-  valuesAffine(lv, p0, p1, count, mx, my, bx, by, out);
+  // One tile: the texture coordinates are affine in (s, d).
+  const TileAffine t = tileAffine(lv, s, d, cache);
+  valuesAffine(lv, t.p0, t.p1, count, t.mx, t.my, t.bx, t.by, out);
 }
 
 bool TrackBed::uniformPixel(const BedRay* rays, int count, const Pixel& px, ShadeCache& cache,
