@@ -305,9 +305,7 @@ std::size_t Alignment::node(double s) const {
   return static_cast<std::size_t>(c);
 }
 
-Alignment::Point Alignment::at(double s) const {
-  if (curves_.empty()) return {s, 0.0, 0.0, 0.0};
-  const std::size_t i = node(s);
+Alignment::Point Alignment::expand(std::size_t i, double s) const {
   const Point& p = table_[i];
   const double h = s - (min_s_ + step_ * static_cast<double>(i));
   const double k = p.curvature, dk = dkappa_[i];
@@ -318,6 +316,11 @@ Alignment::Point Alignment::at(double s) const {
           p.heading + k * h + 0.5 * dk * h * h, k + dk * h};
 }
 
+Alignment::Point Alignment::at(double s) const {
+  if (curves_.empty()) return {s, 0.0, 0.0, 0.0};
+  return expand(node(s), s);
+}
+
 Alignment::Point Alignment::at(double s, double& cos_h, double& sin_h) const {
   if (curves_.empty()) {
     cos_h = 1.0;
@@ -326,13 +329,7 @@ Alignment::Point Alignment::at(double s, double& cos_h, double& sin_h) const {
   }
   const std::size_t i = node(s);
   const Point& t = table_[i];
-  const double h = s - (min_s_ + step_ * static_cast<double>(i));
-  const double k = t.curvature, dk = dkappa_[i];
-  const double c = cos_[i], sn = sin_[i];
-  const double along = h - k * k * h * h * h / 6.0;
-  const double across = k * h * h / 2.0 + dk * h * h * h / 6.0;
-  const Point p{t.e + c * along - sn * across, t.n + sn * along + c * across,
-                t.heading + k * h + 0.5 * dk * h * h, k + dk * h};
+  const Point p = expand(i, s);
   // The heading's change from the node's, small within a step: its cosine and sine by series.
   const double dh = p.heading - t.heading;
   double cd = 0.0, sd = 0.0;

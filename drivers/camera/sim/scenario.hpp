@@ -180,6 +180,8 @@ class Alignment {
   std::vector<double> dkappa_;       // curvature slope per node
   std::vector<double> cos_, sin_;    // of each node's heading
   std::size_t node(double s) const;  // the table node at or before s (clamped)
+  // The local expansion about node i (the point at chainage s, i = node(s)).
+  Point expand(std::size_t i, double s) const;
 };
 
 }  // namespace trainmouse::sim
